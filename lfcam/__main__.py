@@ -1,0 +1,3 @@
+from lfcam.cli import main
+
+raise SystemExit(main())

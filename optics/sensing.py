@@ -1,0 +1,121 @@
+"""The sensing operator Ψ (Eq. 5 / Eq. 32) and the HQS data steps (Eqs. 29–34).
+
+Ψ is block-diagonal: one ``N × C`` block Ψ_x per pixel (C = U·V·3). It is stored as the
+modulation field in channel-first layout ``psi [B, N, C, H, W]`` and never built densely.
+Shapes: a light field is ``[B, C, H, W]``, a measurement ``[B, N, H, W]``, the per-pixel
+Gram matrix G = ΨΨᵀ ``[B, N, N, H, W]``. μ may be a float or a tensor broadcastable to
+``[B, 1, 1, 1]``.
+"""
+from __future__ import annotations
+
+import torch
+
+MU_MIN = 1e-2
+
+
+def _as_mu(mu, like: torch.Tensor) -> torch.Tensor:
+    """μ (a float, a 0-d tensor or one value per batch item ``[B]``) shaped to broadcast
+    against ``like`` of shape ``[B, ...]``."""
+    mu = torch.as_tensor(mu, dtype=like.dtype, device=like.device)
+    return mu.reshape(-1, *([1] * (like.dim() - 1)))
+
+
+def solve_small(G: torch.Tensor, mu, r: torch.Tensor) -> torch.Tensor:
+    """Solve ``(G + μI) y = r`` per pixel for a symmetric ``G [B, N, N, H, W]``, ``r [B, N, H, W]``.
+
+    N ≤ 3 uses closed-form inverses (adjugate / determinant); larger N falls back to
+    ``torch.linalg.solve``.
+    """
+    N = G.shape[1]
+    m = _as_mu(mu, r[:, 0])
+    if N == 1:
+        return r / (G[:, 0] + m)
+    if N == 2:
+        a = G[:, 0, 0] + m
+        b = G[:, 0, 1]
+        d = G[:, 1, 1] + m
+        det = a * d - b * b
+        y0 = (d * r[:, 0] - b * r[:, 1]) / det
+        y1 = (a * r[:, 1] - b * r[:, 0]) / det
+        return torch.stack((y0, y1), 1)
+    if N == 3:
+        a, b, c = G[:, 0, 0] + m, G[:, 0, 1], G[:, 0, 2]
+        d, e = G[:, 1, 1] + m, G[:, 1, 2]
+        f = G[:, 2, 2] + m
+        # cofactors of the symmetric matrix [[a b c] [b d e] [c e f]]
+        A = d * f - e * e
+        Bc = c * e - b * f
+        Cc = b * e - c * d
+        D = a * f - c * c
+        E = b * c - a * e
+        F = a * d - b * b
+        det = a * A + b * Bc + c * Cc
+        r0, r1, r2 = r[:, 0], r[:, 1], r[:, 2]
+        y0 = (A * r0 + Bc * r1 + Cc * r2) / det
+        y1 = (Bc * r0 + D * r1 + E * r2) / det
+        y2 = (Cc * r0 + E * r1 + F * r2) / det
+        return torch.stack((y0, y1, y2), 1)
+    eye = torch.eye(N, dtype=G.dtype, device=G.device)
+    Gm = G.permute(0, 3, 4, 1, 2) + _as_mu(mu, G) * eye   # [B, H, W, N, N]
+    y = torch.linalg.solve(Gm, r.permute(0, 2, 3, 1).unsqueeze(-1)).squeeze(-1)
+    return y.permute(0, 3, 1, 2)
+
+
+class SensingOperator:
+    """Ψ for a batch of modulation fields ``psi [B, N, C, H, W]`` (deepinv-style physics object)."""
+
+    def __init__(self, psi: torch.Tensor):
+        if psi.dim() != 5:
+            raise ValueError(f"psi must be [B, N, C, H, W], got {list(psi.shape)}")
+        self.psi = psi
+        self._gram: torch.Tensor | None = None
+
+    @property
+    def n_shots(self) -> int:
+        return self.psi.shape[1]
+
+    def A(self, L: torch.Tensor) -> torch.Tensor:
+        """Forward: ``I_n(x) = Σ_c ψ_n(x, c) L(x, c)``; ``[B, C, H, W] → [B, N, H, W]``."""
+        return torch.einsum("bnchw,bchw->bnhw", self.psi, L)
+
+    def A_adjoint(self, I: torch.Tensor) -> torch.Tensor:
+        """Adjoint: ``(ΨᵀI)(x, c) = Σ_n ψ_n(x, c) I_n(x)``; ``[B, N, H, W] → [B, C, H, W]``."""
+        return torch.einsum("bnchw,bnhw->bchw", self.psi, I)
+
+    def gram(self) -> torch.Tensor:
+        """Per-pixel Gram matrix G = ΨΨᵀ ``[B, N, N, H, W]`` (cached: ψ is fixed over iterations)."""
+        if self._gram is None:
+            p = self.psi
+            self._gram = torch.einsum("bnchw,bmchw->bnmhw", p, p)
+        return self._gram
+
+    def data_step(self, V: torch.Tensor, I: torch.Tensor, mu) -> torch.Tensor:
+        """Closed-form ``argmin_L ½‖I − ΨL‖² + μ/2 ‖L − V‖²`` (Eq. 31, via Eq. 33).
+
+        Computed as ``L = V + Ψᵀ (G + μI)⁻¹ (I − ΨV)``, algebraically equal to Eq. 34 but without
+        its cancellation of large terms (Eq. 34 loses ~3 digits in float32 at μ = 1e-2).
+        """
+        r = I - self.A(V)
+        return V + self.A_adjoint(solve_small(self.gram(), mu, r))
+
+    def data_step_eq34(self, V: torch.Tensor, I: torch.Tensor, mu) -> torch.Tensor:
+        """Eq. 34 as written: ``Z = ΨᵀI/μ + V``, ``L = Z − Ψᵀ(G + μI)⁻¹ΨZ`` (kept for comparison)."""
+        Z = self.A_adjoint(I) / _as_mu(mu, V) + V
+        return Z - self.A_adjoint(solve_small(self.gram(), mu, self.A(Z)))
+
+    def gradient_step(self, L: torch.Tensor, V: torch.Tensor, I: torch.Tensor, mu, delta) -> torch.Tensor:
+        """Single gradient step on the quadratic (Eq. 30): ``L − δ (Ψᵀ(ΨL − I) + μ(L − V))``."""
+        m = _as_mu(mu, L)
+        d = _as_mu(delta, L)
+        grad = self.A_adjoint(self.A(L) - I) + m * (L - V)
+        return L - d * grad
+
+    def prox_l2(self, z: torch.Tensor, y: torch.Tensor, gamma) -> torch.Tensor:
+        """deepinv naming: ``argmin_x ½‖Ψx − y‖² + 1/(2γ)‖x − z‖²`` = :meth:`data_step` with μ = 1/γ."""
+        return self.data_step(z, y, 1.0 / torch.as_tensor(gamma))
+
+    def quadratic(self, L: torch.Tensor, V: torch.Tensor, I: torch.Tensor, mu) -> torch.Tensor:
+        """The data-step objective ``Q(L) = ½‖I − ΨL‖² + μ/2‖L − V‖²`` per batch item ``[B]``."""
+        m = _as_mu(mu, L)
+        r = I - self.A(L)
+        return 0.5 * (r ** 2).sum((1, 2, 3)) + 0.5 * (m * (L - V) ** 2).sum((1, 2, 3))

@@ -1,0 +1,1 @@
+"""Reconstruction: unrolled HQS networks, classical baselines, tiled inference, training, metrics."""

@@ -1,0 +1,118 @@
+"""Training data: random patches of real light fields and fresh dead-leaves scenes, augmented,
+then passed through a freshly drawn ψ (and optionally the Eq. 37 noise) per sample.
+
+A batch is a dict: ``lf [B, C, h, w]`` (target, channels (u, v, colour)), ``psi [B, N, C, h, w]``
+and ``shots [B, N, h, w]``.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from lfio.lightfield import LightFieldError, load
+from optics import cfa as cfa_mod
+from optics import modulation, noise
+from optics.layout import lf_to_channels, psi_to_channels
+from optics.sensing import SensingOperator
+from scenes import DeadLeavesConfig, dead_leaves
+
+
+@dataclass
+class DataConfig:
+    train: list[str] = field(default_factory=list)   # folders of light fields (each holding views)
+    synthetic_share: float = 0.25                     # probability that a sample is dead leaves
+    patch: int = 48
+    batch: int = 8
+    views: tuple[int, int] = (5, 5)
+    n_shots: list[int] = field(default_factory=lambda: [1])   # N drawn from this list per batch
+    ccm: str = "independent"
+    cfa: str = "RGGB"
+    noise: str = "none"
+    gamma_range: tuple[float, float] = (0.6, 1.0)
+    disparity_sigma: float = 0.5
+    disparity_max: float = 1.5
+
+
+def find_light_fields(paths: list[str]) -> list[Path]:
+    """Expand each path: a folder of views is itself, a folder of folders lists its children."""
+    out: list[Path] = []
+    for p in map(Path, paths):
+        if p.suffix == ".npz" and p.is_file():
+            out.append(p)
+        elif p.is_dir() and any(q.suffix.lower() == ".png" for q in p.iterdir()):
+            out.append(p)
+        elif p.is_dir():
+            out.extend(sorted(q for q in p.iterdir() if q.is_dir() or q.suffix == ".npz"))
+        else:
+            raise LightFieldError(f"{p}: no such light field or folder")
+    return out
+
+
+def augment(lf: np.ndarray, rng: np.random.Generator, gamma_range: tuple[float, float]) -> np.ndarray:
+    """Flips/transposes applied to spatial and angular axes together, γ-correction, colour permutation.
+
+    ``lf [U, V, h, w, 3]``. Flipping the columns flips the view columns too, so parallax keeps its
+    sign convention; a transpose swaps (u, x) with (v, y) together.
+    """
+    if rng.random() < 0.5:
+        lf = lf[:, ::-1, :, ::-1]
+    if rng.random() < 0.5:
+        lf = lf[::-1, :, ::-1, :]
+    if lf.shape[0] == lf.shape[1] and lf.shape[2] == lf.shape[3] and rng.random() < 0.5:
+        lf = lf.transpose(1, 0, 3, 2, 4)
+    g = rng.uniform(*gamma_range)
+    lf = np.clip(lf, 0, 1) ** g
+    lf = lf[..., rng.permutation(3)]
+    return np.ascontiguousarray(lf, dtype=np.float32)
+
+
+class PatchSampler:
+    """Draws augmented light-field patches ``[U, V, p, p, 3]`` from real data and dead leaves."""
+
+    def __init__(self, cfg: DataConfig, seed: int = 0):
+        self.cfg = cfg
+        self.rng = np.random.default_rng(seed)
+        self.real = [load(p, cfg.views)[0] for p in find_light_fields(cfg.train)]
+        if not self.real and cfg.synthetic_share < 1:
+            raise LightFieldError("no real training light fields given (data.train) and synthetic_share < 1")
+        self.dl_cfg = DeadLeavesConfig(disparity_sigma=cfg.disparity_sigma, disparity_max=cfg.disparity_max)
+
+    def patch(self) -> np.ndarray:
+        p = self.cfg.patch
+        if not self.real or self.rng.random() < self.cfg.synthetic_share:
+            lf = dead_leaves((p, p), self.cfg.views, int(self.rng.integers(2 ** 62)), self.dl_cfg)
+        else:
+            src = self.real[self.rng.integers(len(self.real))]
+            H, W = src.shape[2:4]
+            y = self.rng.integers(H - p + 1)
+            x = self.rng.integers(W - p + 1)
+            lf = src[:, :, y:y + p, x:x + p]
+        return augment(lf, self.rng, self.cfg.gamma_range)
+
+    def state(self) -> dict:
+        return self.rng.bit_generator.state
+
+    def set_state(self, state: dict) -> None:
+        self.rng.bit_generator.state = state
+
+
+def simulate_batch(lf: torch.Tensor, n_shots: int, ccm: str, cfa_spec: str, noise_spec: str,
+                   generator: torch.Generator) -> dict:
+    """Draw ψ per sample, render the shots (Eq. 5) and corrupt them (Eq. 37) if asked.
+
+    ``lf [B, U, V, h, w, 3]`` → ``{"lf": [B, C, h, w], "psi": [B, N, C, h, w], "shots": [B, N, h, w]}``.
+    """
+    B, U, V, h, w, _ = lf.shape
+    # A random Bayer phase offset per sample would change the CFA; we keep it fixed (the camera's).
+    c = cfa_mod.make(cfa_spec, (h, w))
+    psis = [modulation.sample(ccm, n_shots, (U, V), c, generator)[0] for _ in range(B)]
+    psi = psi_to_channels(torch.stack(psis))
+    target = lf_to_channels(lf)
+    shots = SensingOperator(psi).A(target)
+    sensor = noise.parse(noise_spec)
+    if sensor is not None:
+        shots = noise.approx(shots, sensor, generator)
+    return {"lf": target, "psi": psi, "shots": shots}

@@ -1,0 +1,71 @@
+"""Model weights on disk: safetensors (never pickle) with a JSON config beside them.
+
+``NAME.safetensors`` + ``NAME.json`` (``{"format_version", "config": ModelConfig, "card": {...}}``).
+Shipped models live in ``recon/weights/``; ``load_model`` takes a shipped name or a path.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import torch
+from safetensors.torch import load_file, save_file
+
+from lfio.atomic import atomic_path
+from recon.unrolled import ModelConfig, UnrolledHQS
+
+FORMAT_VERSION = 1
+WEIGHTS_DIR = Path(__file__).parent / "weights"
+
+
+class ModelError(ValueError):
+    """Missing, corrupt or incompatible model weights."""
+
+
+def shipped_models() -> list[str]:
+    return sorted(p.stem for p in WEIGHTS_DIR.glob("*.safetensors")) if WEIGHTS_DIR.is_dir() else []
+
+
+def default_model_name(method: str, n_shots: int) -> str:
+    return f"{method}-n{n_shots}"
+
+
+def save_model(path: str | Path, model: UnrolledHQS, card: dict | None = None) -> None:
+    path = Path(path).with_suffix(".safetensors")
+    state = {k: v.detach().contiguous().cpu() for k, v in model.state_dict().items()}
+    with atomic_path(path) as tmp:
+        save_file(state, str(tmp))
+    with atomic_path(path.with_suffix(".json")) as tmp:
+        tmp.write_text(json.dumps({"format_version": FORMAT_VERSION, "config": model.config.to_json(),
+                                   "card": card or {}}, indent=2))
+
+
+def resolve(name_or_path: str | Path) -> Path:
+    p = Path(name_or_path)
+    if p.suffix != ".safetensors":
+        cand = WEIGHTS_DIR / f"{name_or_path}.safetensors"
+        if cand.is_file():
+            return cand
+        p = p.with_suffix(".safetensors")
+    if not p.is_file():
+        names = ", ".join(shipped_models()) or "none"
+        raise ModelError(f"{name_or_path}: no such model file or shipped model (shipped: {names})")
+    return p
+
+
+def load_model(name_or_path: str | Path, device: str = "cpu") -> UnrolledHQS:
+    p = resolve(name_or_path)
+    cfg_path = p.with_suffix(".json")
+    if not cfg_path.is_file():
+        raise ModelError(f"{p}: its config {cfg_path.name} is missing")
+    try:
+        cfg = ModelConfig.from_json(json.loads(cfg_path.read_text())["config"])
+        state = load_file(str(p))
+    except Exception as e:
+        raise ModelError(f"{p}: corrupt model ({e})") from None
+    model = UnrolledHQS(cfg)
+    try:
+        model.load_state_dict(state)
+    except RuntimeError as e:
+        raise ModelError(f"{p}: weights do not match the config ({str(e).splitlines()[0]})") from None
+    return model.to(device).eval()

@@ -1,0 +1,362 @@
+"""``lfcam train CONFIG.toml``: training of unrolled HQS models, resumable and distributable.
+
+Recipe (Section V-A): L1 loss, Adam (β = (0.9, 0.98), ε = 1e-5), gradient values clipped to
+[−1, 1], μ clamped ≥ 1e-2 (in the model), a step learning-rate schedule. Every sample gets a
+fresh ψ. Checkpoints (safetensors) hold the model, the optimiser state and every RNG state,
+so ``--resume`` continues exactly. Under ``torchrun`` it runs data-parallel (gloo on CPU,
+NCCL on GPU); rank 0 writes the files.
+
+Output folder: ``checkpoint.safetensors``, ``log.csv`` (step, hours, loss, lr, val_psnr),
+``curves.png``, and ``model.safetensors`` + ``model.json`` (the latest weights, ready to ship).
+"""
+from __future__ import annotations
+
+import base64
+import csv
+import json
+import math
+import os
+import time
+import tomllib
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from safetensors.torch import load_file, save_file
+
+from lfio.atomic import atomic_path
+from lfio.lightfield import load
+from optics import cfa as cfa_mod
+from optics import modulation
+from optics.layout import lf_to_channels, psi_to_channels
+from optics.sensing import SensingOperator
+from recon.data import DataConfig, PatchSampler, simulate_batch
+from recon.metrics import psnr
+from recon.models import save_model
+from recon.tiling import reconstruct_tiled
+from recon.unrolled import ModelConfig, UnrolledHQS
+
+
+@dataclass
+class OptimConfig:
+    lr: float = 1e-3
+    betas: tuple[float, float] = (0.9, 0.98)
+    eps: float = 1e-5
+    grad_clip: float = 1.0            # gradient value clipping to [−c, c]
+    decay_at: list[int] = field(default_factory=list)   # steps where lr is multiplied by decay
+    decay: float = 0.1
+
+
+@dataclass
+class RunConfig:
+    steps: int = 1000
+    val: str = ""                      # a light field (folder/.npz) for validation PSNR
+    val_every: int = 200
+    val_shots: int = 1
+    val_seed: int = 0
+    ckpt_every: int = 100
+    seed: int = 0
+    threads: int = 1
+    device: str = "cpu"
+    out: str = "runs/default"
+
+
+@dataclass
+class TrainConfig:
+    model: ModelConfig = field(default_factory=ModelConfig)
+    data: DataConfig = field(default_factory=DataConfig)
+    optim: OptimConfig = field(default_factory=OptimConfig)
+    run: RunConfig = field(default_factory=RunConfig)
+
+    def to_json(self) -> dict:
+        from dataclasses import asdict
+        return {"model": self.model.to_json(), "data": asdict(self.data), "optim": asdict(self.optim),
+                "run": asdict(self.run)}
+
+
+class ConfigError(ValueError):
+    pass
+
+
+def _coerce(cls, key: str, value):
+    ftypes = {f.name: f for f in fields(cls)}
+    if key not in ftypes:
+        raise ConfigError(f"unknown setting {cls.__name__}.{key}; known: {', '.join(ftypes)}")
+    default = getattr(cls(), key)
+    if isinstance(default, tuple):
+        return tuple(value)
+    if isinstance(default, bool):
+        return bool(value)
+    if isinstance(default, float) and isinstance(value, int):
+        return float(value)
+    return value
+
+
+def _parse_value(text: str):
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def load_config(path: str | Path | None, overrides: list[str] = ()) -> TrainConfig:
+    """Read a TOML file with sections [model] [data] [optim] [run]; ``overrides`` are
+    ``section.key=value`` strings (TOML values) applied on top."""
+    raw: dict = {}
+    if path is not None:
+        p = Path(path)
+        if not p.is_file():
+            raise ConfigError(f"{p}: no such config file")
+        try:
+            raw = tomllib.loads(p.read_text())
+        except tomllib.TOMLDecodeError as e:
+            raise ConfigError(f"{p}: invalid TOML ({e})") from None
+    for o in overrides:
+        if "=" not in o or "." not in o.split("=", 1)[0]:
+            raise ConfigError(f"bad override {o!r}: expected section.key=value")
+        k, v = o.split("=", 1)
+        sec, key = k.strip().split(".", 1)
+        raw.setdefault(sec, {})[key] = _parse_value(v.strip())
+    sections = {"model": ModelConfig, "data": DataConfig, "optim": OptimConfig, "run": RunConfig}
+    unknown = set(raw) - set(sections)
+    if unknown:
+        raise ConfigError(f"unknown config section(s) {sorted(unknown)}; expected {list(sections)}")
+    built = {}
+    for sec, cls in sections.items():
+        vals = {k: _coerce(cls, k, v) for k, v in raw.get(sec, {}).items()}
+        built[sec] = cls(**vals)
+    return TrainConfig(**built)
+
+
+# ---------------------------------------------------------------------------------------------
+# checkpoint
+# ---------------------------------------------------------------------------------------------
+
+def _b64(t: torch.Tensor) -> str:
+    return base64.b64encode(t.numpy().tobytes()).decode()
+
+
+def _unb64(s: str) -> torch.Tensor:
+    return torch.from_numpy(np.frombuffer(base64.b64decode(s), dtype=np.uint8).copy())
+
+
+def save_checkpoint(path: Path, model: torch.nn.Module, opt: torch.optim.Optimizer, state: dict) -> None:
+    tensors = {f"model.{k}": v.detach().contiguous().cpu() for k, v in model.state_dict().items()}
+    osd = opt.state_dict()
+    for pid, st in osd["state"].items():
+        for k, v in st.items():
+            tensors[f"optim.{pid}.{k}"] = v.detach().contiguous().cpu().reshape(v.shape)
+    meta = {"state": json.dumps(state), "param_groups": json.dumps(osd["param_groups"])}
+    with atomic_path(path) as tmp:
+        save_file(tensors, str(tmp), metadata=meta)
+
+
+def load_checkpoint(path: Path, model: torch.nn.Module, opt: torch.optim.Optimizer) -> dict:
+    from safetensors import safe_open
+
+    with safe_open(str(path), "pt") as f:
+        meta = f.metadata()
+    tensors = load_file(str(path))
+    model.load_state_dict({k[6:]: v for k, v in tensors.items() if k.startswith("model.")})
+    osd = opt.state_dict()
+    state: dict = {}
+    for k, v in tensors.items():
+        if k.startswith("optim."):
+            _, pid, name = k.split(".", 2)
+            state.setdefault(int(pid), {})[name] = v
+    osd["state"] = state
+    osd["param_groups"] = json.loads(meta["param_groups"])
+    opt.load_state_dict(osd)
+    return json.loads(meta["state"])
+
+
+# ---------------------------------------------------------------------------------------------
+# validation
+# ---------------------------------------------------------------------------------------------
+
+class Validator:
+    """PSNR on one whole light field, noiseless, independent ψ with a fixed seed."""
+
+    def __init__(self, source: str, n_shots: int, seed: int, views: tuple[int, int], cfa: str):
+        self.truth, _ = load(source, views)
+        U, V, H, W, _ = self.truth.shape
+        g = torch.Generator().manual_seed(seed)
+        self.psi = modulation.independent(n_shots, views, cfa_mod.make(cfa, (H, W)), g)
+        lf = lf_to_channels(torch.from_numpy(self.truth))[None]
+        self.shots = SensingOperator(psi_to_channels(self.psi)[None]).A(lf)[0]
+        self.name = Path(source).name
+
+    def __call__(self, model: UnrolledHQS, device: str) -> float:
+        model.eval()
+        rec = reconstruct_tiled(model, self.shots, self.psi, margin=model.receptive_radius, tile=160,
+                                device=device)
+        model.train()
+        return psnr(rec, self.truth)
+
+
+# ---------------------------------------------------------------------------------------------
+# training loop
+# ---------------------------------------------------------------------------------------------
+
+def _lr_at(cfg: OptimConfig, step: int) -> float:
+    return cfg.lr * cfg.decay ** sum(step >= s for s in cfg.decay_at)
+
+
+def _dist_info() -> tuple[int, int]:
+    if "RANK" in os.environ and "WORLD_SIZE" in os.environ:
+        return int(os.environ["RANK"]), int(os.environ["WORLD_SIZE"])
+    return 0, 1
+
+
+def plot_curves(log_path: Path, png_path: Path) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = list(csv.DictReader(log_path.open()))
+    if not rows:
+        return
+    steps = [int(r["step"]) for r in rows]
+    loss = [float(r["loss"]) for r in rows]
+    fig, ax = plt.subplots(1, 2, figsize=(10, 3.5))
+    ax[0].plot(steps, loss, lw=0.8)
+    ax[0].set_yscale("log")
+    ax[0].set_xlabel("step")
+    ax[0].set_ylabel("L1 loss (train)")
+    vs = [(int(r["step"]), float(r["hours"]), float(r["val_psnr"])) for r in rows if r["val_psnr"]]
+    if vs:
+        ax[1].plot([v[1] for v in vs], [v[2] for v in vs], "o-")
+    ax[1].set_xlabel("training hours")
+    ax[1].set_ylabel("validation PSNR (dB)")
+    ax[1].grid(alpha=0.3)
+    fig.tight_layout()
+    with atomic_path(png_path, suffix=".png") as tmp:
+        fig.savefig(tmp, dpi=90)
+    plt.close(fig)
+
+
+def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, init: str | None = None) -> Path:
+    """Train per ``cfg``; returns the output folder. ``init`` warm-starts from a model file."""
+    rank, world = _dist_info()
+    torch.set_num_threads(cfg.run.threads)
+    device = cfg.run.device
+    if world > 1:
+        import torch.distributed as dist
+        dist.init_process_group("nccl" if device.startswith("cuda") else "gloo")
+        if device.startswith("cuda"):
+            device = f"cuda:{int(os.environ.get('LOCAL_RANK', 0))}"
+            torch.cuda.set_device(device)
+    out = Path(cfg.run.out)
+    ckpt = out / "checkpoint.safetensors"
+    log_path = out / "log.csv"
+    if rank == 0:
+        out.mkdir(parents=True, exist_ok=True)
+        if ckpt.exists() and not resume:
+            raise ConfigError(f"{ckpt} exists: pass --resume to continue it, or choose another --out")
+    torch.manual_seed(cfg.run.seed)
+    model = UnrolledHQS(cfg.model).to(device)
+    if init:
+        from recon.models import load_model
+        model.load_state_dict(load_model(init).state_dict())
+    opt = torch.optim.Adam(model.parameters(), lr=cfg.optim.lr, betas=cfg.optim.betas, eps=cfg.optim.eps)
+    sampler = PatchSampler(cfg.data, seed=cfg.run.seed * 1000 + rank)
+    gen = torch.Generator().manual_seed(cfg.run.seed * 1000 + rank + 1)
+    state = {"step": 0, "hours": 0.0}
+    if resume:
+        if not ckpt.exists():
+            raise ConfigError(f"--resume: no checkpoint at {ckpt}")
+        state = load_checkpoint(ckpt, model, opt)
+        rngs = state["rng"][rank] if rank < len(state["rng"]) else state["rng"][0]
+        sampler.set_state(rngs["sampler"])
+        gen.set_state(_unb64(rngs["gen"]))
+        torch.set_rng_state(_unb64(rngs["torch"]))
+    ddp = model
+    if world > 1:
+        ddp = torch.nn.parallel.DistributedDataParallel(model)
+    validator = Validator(cfg.run.val, cfg.run.val_shots, cfg.run.val_seed, cfg.model.views, cfg.data.cfa) \
+        if (cfg.run.val and rank == 0) else None
+    if rank == 0 and not log_path.exists():
+        with log_path.open("w") as f:
+            f.write("step,hours,loss,lr,val_psnr\n")
+        (out / "config.json").write_text(json.dumps(cfg.to_json(), indent=2))
+
+    bar = None
+    if progress and rank == 0:
+        from tqdm import tqdm
+        bar = tqdm(total=cfg.run.steps, initial=state["step"], desc="train", unit="step", dynamic_ncols=True)
+    shots_choices = cfg.data.n_shots
+    t_last = time.time()
+    running = []
+    model.train()
+    try:
+        while state["step"] < cfg.run.steps:
+            step = state["step"]
+            lr = _lr_at(cfg.optim, step)
+            for g_ in opt.param_groups:
+                g_["lr"] = lr
+            n = shots_choices[int(torch.randint(len(shots_choices), (1,), generator=gen))]
+            lf = torch.from_numpy(np.stack([sampler.patch() for _ in range(cfg.data.batch)]))
+            b = simulate_batch(lf, n, cfg.data.ccm, cfg.data.cfa, cfg.data.noise, gen)
+            pred = ddp(b["shots"].to(device), b["psi"].to(device))
+            loss = F.l1_loss(pred, b["lf"].to(device))
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_value_(model.parameters(), cfg.optim.grad_clip)
+            opt.step()
+            state["step"] = step + 1
+            now = time.time()
+            state["hours"] += (now - t_last) / 3600
+            t_last = now
+            running.append(loss.item())
+            if bar:
+                bar.update(1)
+                bar.set_postfix(loss=f"{np.mean(running[-50:]):.4f}", n=n)
+            if not math.isfinite(running[-1]):
+                raise FloatingPointError(f"loss became {running[-1]} at step {state['step']}")
+            val = ""
+            s = state["step"]
+            if validator and (s % cfg.run.val_every == 0 or s == cfg.run.steps):
+                val = f"{validator(model, device):.3f}"
+                if bar:
+                    bar.write(f"step {s}: validation PSNR {val} dB on {validator.name}")
+                t_last = time.time()   # validation time is not training time
+            if rank == 0 and (s % 10 == 0 or val):
+                with log_path.open("a") as f:
+                    f.write(f"{s},{state['hours']:.5f},{np.mean(running):.6f},{lr:g},{val}\n")
+                running = []
+            if s % cfg.run.ckpt_every == 0 or s == cfg.run.steps or val:
+                _checkpoint(cfg, out, model, opt, state, sampler, gen, rank, world)
+    except KeyboardInterrupt:
+        if bar:
+            bar.write("interrupted: saving a checkpoint")
+        _checkpoint(cfg, out, model, opt, state, sampler, gen, rank, world)
+        raise
+    finally:
+        if bar:
+            bar.close()
+    if world > 1:
+        import torch.distributed as dist
+        dist.destroy_process_group()
+    return out
+
+
+def _checkpoint(cfg, out, model, opt, state, sampler, gen, rank, world):
+    rng = {"sampler": sampler.state(), "gen": _b64(gen.get_state()), "torch": _b64(torch.get_rng_state())}
+    if world > 1:
+        import torch.distributed as dist
+        gathered = [None] * world
+        dist.all_gather_object(gathered, rng)
+        rngs = gathered
+    else:
+        rngs = [rng]
+    if rank != 0:
+        return
+    state = dict(state, rng=rngs)
+    save_checkpoint(out / "checkpoint.safetensors", model, opt, state)
+    card = {"steps": state["step"], "hours": round(state["hours"], 4), "train": cfg.data.train,
+            "synthetic_share": cfg.data.synthetic_share, "n_shots": cfg.data.n_shots, "ccm": cfg.data.ccm,
+            "cfa": cfg.data.cfa, "noise": cfg.data.noise}
+    save_model(out / "model", model, card)
+    plot_curves(out / "log.csv", out / "curves.png")

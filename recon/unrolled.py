@@ -1,0 +1,117 @@
+"""Unrolled half-quadratic splitting (Eqs. 27–35): CF-HQS and SS-HQS.
+
+``V_0 = 0``; for k = 1..K: ``L_k = data step(V_{k−1})`` (closed form, Eq. 31 via Eq. 33, or a
+single gradient step, Eq. 30), ``V_k = Prox_k(L_k)``; output ``clip(V_K, 0, 1)``.
+Weights are not shared across iterations. μ_k is learned (init 1, clamped to [1e-2, 1e2]);
+SS-HQS also learns its step size δ_k (init 0.05).
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+import torch
+import torch.nn as nn
+
+from optics.sensing import MU_MIN, SensingOperator
+from recon.priors import LearnedProx, make_residual, receptive_radius
+
+MU_MAX = 1e2
+DATA_STEPS = ("closed-form", "gradient")
+
+
+@dataclass
+class ModelConfig:
+    """The size and kind of an unrolled network (what the JSON beside the weights holds)."""
+
+    data_step: str = "closed-form"     # "closed-form" (CF-HQS) or "gradient" (SS-HQS)
+    iterations: int = 12               # K
+    prior: str = "conv2d"              # conv2d | separable4d | multiscale
+    features: int = 128                # F
+    layers: int = 4
+    views: tuple[int, int] = (5, 5)
+    colours: int = 3
+    mu_init: float = 1.0
+    prox_delta_init: float = 0.1
+    step_init: float = 0.05            # SS-HQS gradient step δ_k
+    extra: dict = field(default_factory=dict)   # free-form (training N, notes)
+
+    @property
+    def method(self) -> str:
+        return "cf-hqs" if self.data_step == "closed-form" else "ss-hqs"
+
+    @property
+    def channels(self) -> int:
+        return self.views[0] * self.views[1] * self.colours
+
+    def to_json(self) -> dict:
+        d = asdict(self)
+        d["views"] = list(self.views)
+        return d
+
+    @classmethod
+    def from_json(cls, d: dict) -> "ModelConfig":
+        d = dict(d)
+        d["views"] = tuple(d["views"])
+        known = {k: d[k] for k in cls.__dataclass_fields__ if k in d}
+        return cls(**known)
+
+
+class UnrolledHQS(nn.Module):
+    """Maps shots ``I [B, N, H, W]`` and ``psi [B, N, C, H, W]`` to a light field ``[B, C, H, W]``."""
+
+    def __init__(self, config: ModelConfig):
+        super().__init__()
+        if config.data_step not in DATA_STEPS:
+            raise ValueError(f"unknown data step {config.data_step!r}; expected one of {DATA_STEPS}")
+        self.config = config
+        K = config.iterations
+        self.prox = nn.ModuleList(
+            LearnedProx(make_residual(config.prior, config.views, config.colours, config.features, config.layers),
+                        config.prox_delta_init)
+            for _ in range(K))
+        self.mu = nn.Parameter(torch.full((K,), float(config.mu_init)))
+        if config.data_step == "gradient":
+            self.step = nn.Parameter(torch.full((K,), float(config.step_init)))
+
+    def mus(self) -> torch.Tensor:
+        return self.mu.clamp(MU_MIN, MU_MAX)
+
+    @property
+    def receptive_radius(self) -> int:
+        """Context (pixels per side) the whole network uses: the data steps are per pixel."""
+        return self.config.iterations * receptive_radius(self.config.prior, self.config.layers)
+
+    def forward(self, I: torch.Tensor, psi: torch.Tensor, clip: bool = True) -> torch.Tensor:
+        op = SensingOperator(psi)
+        B, N, C, H, W = psi.shape
+        V = torch.zeros(B, C, H, W, dtype=I.dtype, device=I.device)
+        L = V
+        mus = self.mus()
+        for k, prox in enumerate(self.prox):
+            if self.config.data_step == "closed-form":
+                L = op.data_step(V, I, mus[k])
+            else:
+                L = op.gradient_step(L, V, I, mus[k], self.step[k])
+            V = prox(L)
+        return V.clamp(0, 1) if clip else V
+
+    def flops_per_pixel(self, size: int = 32) -> float:
+        """FLOPs (2 per multiply-add) of the convolutions per sensor pixel, measured with hooks."""
+        count = [0]
+
+        def hook(m, inp, out):
+            k = m.kernel_size[0] * m.kernel_size[1]
+            if isinstance(m, nn.ConvTranspose2d):
+                count[0] += 2 * inp[0].numel() * m.out_channels * k // m.groups
+            else:
+                count[0] += 2 * out.numel() * (m.in_channels // m.groups) * k
+
+        handles = [m.register_forward_hook(hook) for m in self.modules()
+                   if isinstance(m, (nn.Conv2d, nn.ConvTranspose2d))]
+        try:
+            with torch.no_grad():
+                self.prox[0].residual(torch.zeros(1, self.config.channels, size, size))
+        finally:
+            for h in handles:
+                h.remove()
+        return float(count[0] * self.config.iterations / (size * size))
