@@ -240,6 +240,7 @@ def _sparse(beta_j: np.ndarray, device, dtype) -> torch.Tensor:
         torch.as_tensor(beta_j[idx], dtype=dtype),
         beta_j.shape,
         device=device,
+        check_invariants=False,   # built from np.nonzero: valid by construction
     ).coalesce()
 
 

@@ -70,6 +70,8 @@ class SensingOperator:
         self.psi = psi
         self._gram: torch.Tensor | None = None
 
+    block = 4096  # pixels per block in data_step (ψ block of N·C·4096 floats stays in cache)
+
     @property
     def n_shots(self) -> int:
         return self.psi.shape[1]
@@ -94,9 +96,32 @@ class SensingOperator:
 
         Computed as ``L = V + Ψᵀ (G + μI)⁻¹ (I − ΨV)``, algebraically equal to Eq. 34 but without
         its cancellation of large terms (Eq. 34 loses ~3 digits in float32 at μ = 1e-2).
+        Pixels are processed in blocks of :attr:`block` so that each block of ψ is read from
+        memory once and reused from cache for ΨV and Ψᵀy.
         """
-        r = I - self.A(V)
-        return V + self.A_adjoint(solve_small(self.gram(), mu, r))
+        B, N, C, H, W = self.psi.shape
+        P = H * W
+        psi = self.psi.reshape(B, N, C, P)
+        v = V.reshape(B, C, P)
+        i = I.reshape(B, N, P)
+        g = self.gram().reshape(B, N, N, P)
+        need_grad = torch.is_grad_enabled() and any(t.requires_grad for t in (self.psi, V, I)) \
+            or isinstance(mu, torch.Tensor) and mu.requires_grad and torch.is_grad_enabled()
+        out = None if need_grad else torch.empty_like(v)
+        parts = []
+        for s in range(0, P, self.block):
+            e = min(P, s + self.block)
+            pb, vb = psi[..., s:e], v[..., s:e]
+            r = i[..., s:e] - (pb * vb[:, None]).sum(2)
+            y = solve_small(g[..., s:e, None], mu, r[..., None])[..., 0]       # [B, N, p]
+            if out is None:
+                parts.append(vb + (pb * y[:, :, None]).sum(1))
+            elif N == 1:
+                torch.addcmul(vb, pb[:, 0], y, out=out[..., s:e])
+            else:
+                torch.add(vb, (pb * y[:, :, None]).sum(1), out=out[..., s:e])
+        res = torch.cat(parts, -1) if out is None else out
+        return res.reshape(B, C, H, W)
 
     def data_step_eq34(self, V: torch.Tensor, I: torch.Tensor, mu) -> torch.Tensor:
         """Eq. 34 as written: ``Z = ΨᵀI/μ + V``, ``L = Z − Ψᵀ(G + μI)⁻¹ΨZ`` (kept for comparison)."""
