@@ -29,6 +29,8 @@ def reconstruct_tiled(fn: Reconstructor, shots: torch.Tensor | np.ndarray, psi: 
     channel-first copy of ψ never exists at full size); ``fn(shots [1, N, h, w],
     psi [1, N, C, h, w]) → [1, C, h, w]``. ``tile`` is the core size in pixels.
     """
+    if tile % 2 or margin % 2:
+        raise ValueError(f"tile ({tile}) and margin ({margin}) must be even (stride-2 priors keep their phase)")
     shots = torch.as_tensor(shots)
     psi = torch.as_tensor(psi)
     N, U, V, H, W, L = psi.shape

@@ -78,8 +78,12 @@ class UnrolledHQS(nn.Module):
 
     @property
     def receptive_radius(self) -> int:
-        """Context (pixels per side) the whole network uses: the data steps are per pixel."""
-        return self.config.iterations * receptive_radius(self.config.prior, self.config.layers)
+        """Context (pixels per side) the whole network uses: the data steps are per pixel.
+
+        Rounded up to even, so that tiles keep the phase of the stride-2 layers of ``multiscale``.
+        """
+        r = self.config.iterations * receptive_radius(self.config.prior, self.config.layers)
+        return r + r % 2
 
     def forward(self, I: torch.Tensor, psi: torch.Tensor, clip: bool = True) -> torch.Tensor:
         op = SensingOperator(psi)

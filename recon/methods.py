@@ -1,0 +1,48 @@
+"""The reconstruction methods a user can pick, behind one interface.
+
+A method is a callable ``(shots [B, N, h, w], psi [B, N, C, h, w]) → light field [B, C, h, w]``
+with a ``margin`` (pixels of context per side; tiles overlap by this much) and a ``name``.
+"""
+from __future__ import annotations
+
+import torch
+
+from recon.baselines import HQSTV, MinNorm
+from recon.models import ModelError, default_model_name, load_model, shipped_models
+
+LEARNED = ("cf-hqs", "ss-hqs")
+CLASSICAL = ("min-norm", "hqs-tv")
+METHODS = LEARNED + CLASSICAL
+
+
+class LearnedMethod:
+    def __init__(self, model, name: str):
+        self.model = model
+        self.name = name
+        self.margin = model.receptive_radius
+
+    def __call__(self, shots: torch.Tensor, psi: torch.Tensor) -> torch.Tensor:
+        with torch.no_grad():
+            return self.model(shots, psi)
+
+
+def make_method(method: str, n_shots: int, model: str | None = None, device: str = "cpu",
+                views: tuple[int, int] = (5, 5)):
+    """Build a method; learned ones load ``model`` or the shipped model for ``n_shots``."""
+    if method not in METHODS:
+        raise ModelError(f"unknown method {method!r}; expected one of {', '.join(METHODS)}")
+    if method == "min-norm":
+        return MinNorm()
+    if method == "hqs-tv":
+        return HQSTV(views=views)
+    name = model or default_model_name(method, n_shots)
+    if model is None and name not in shipped_models():
+        raise ModelError(
+            f"no shipped {method} model for N = {n_shots} shots (shipped: {', '.join(shipped_models()) or 'none'}); "
+            f"pass --model PATH, or use a method that needs no weights: {', '.join(CLASSICAL)}")
+    net = load_model(name, device)
+    if net.config.method != method:
+        raise ModelError(f"model {name} is a {net.config.method} model, not {method}")
+    if tuple(net.config.views) != tuple(views):
+        raise ModelError(f"model {name} reconstructs {net.config.views} views, the calibration has {views}")
+    return LearnedMethod(net, name)

@@ -1,0 +1,113 @@
+"""From a session and a calibration to a light field on disk.
+
+``load_inputs`` reads and cross-checks the session and the calibration, ``run`` reconstructs
+with tiling, ``write_outputs`` writes ``lightfield.npz``, ``views/lf_R_C.png`` (16-bit) and
+``preview.png`` (central view with one horizontal and one vertical EPI).
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from lfio import calibration as calib_io
+from lfio.atomic import atomic_path
+from lfio.lightfield import save_npz, write_views
+from lfio.session import Session, SessionError
+from recon.tiling import reconstruct_tiled
+
+
+@dataclass
+class Inputs:
+    shots: np.ndarray          # [N, H, W] normalised
+    psi: np.ndarray            # [N, U, V, H, W, 3], scaled to the session's exposure
+    meta: dict = field(default_factory=dict)
+
+
+def load_inputs(session_dir: str | Path, calibration_path: str | Path) -> Inputs:
+    """Read shots and ψ; refuse a calibration whose N, sensor geometry or CFA differs."""
+    session = Session.open(session_dir)
+    cal = calib_io.load(calibration_path)
+    sensor = session.sensor
+    n_shots = session.n_shots
+    if n_shots == 0:
+        raise SessionError(f"{session_dir}: the session has no shot frames")
+    calib_io.check_matches(cal, n_shots, tuple(sensor.shape), sensor.cfa, where=str(calibration_path))
+    if not session.by_role("dark") and np.any(cal.dark):
+        # no dark frame in the session: use the calibration's master dark
+        shots_dn = []
+        recs = session.by_role("shot")
+        for n in range(n_shots):
+            shots_dn.append(session.mean_frame([r for r in recs if r.shot == n]))
+        shots = ((np.stack(shots_dn) - cal.dark) / (sensor.white_level - sensor.black_level)).astype(np.float32)
+        firsts = [next(r for r in recs if r.shot == n) for n in range(n_shots)]
+    else:
+        shots, firsts = session.shots()
+    # ψ refers to the calibration's exposure; a shot at exposure t sees t / t_cal times more light
+    scale = np.array([f.exposure / cal.exposure for f in firsts], np.float32)
+    psi = cal.psi * scale[:, None, None, None, None, None]
+    bad = cal.bad_pixels
+    if bad.any():
+        psi = psi.copy()
+        psi[:, :, :, bad, :] = 0.0
+        shots = shots.copy()
+        shots[:, bad] = 0.0
+    meta = {"session": str(session_dir), "calibration": str(calibration_path), "n_shots": n_shots,
+            "exposure_scale": scale.tolist(), "bad_pixels": int(bad.sum())}
+    return Inputs(shots=shots, psi=psi, meta=meta)
+
+
+def run(method, inputs: Inputs, device: str = "cpu", tile: int = 256, progress=None) -> np.ndarray:
+    """Reconstruct ``[U, V, H, W, 3]`` with ``method`` over tiles of ``tile`` pixels."""
+    return reconstruct_tiled(method, torch.from_numpy(inputs.shots), torch.from_numpy(inputs.psi),
+                             margin=method.margin, tile=tile, device=device, progress=progress)
+
+
+def preview(lf: np.ndarray, scale: int = 6) -> np.ndarray:
+    """Central view, a horizontal EPI below it (row H/2, views v) and a vertical EPI to the right.
+
+    Returns an 8-bit RGB image; the EPIs are stretched ``scale``× along the view axis and
+    the sampled row / column is marked on the central view.
+    """
+    U, V, H, W, _ = lf.shape
+    uc, vc = U // 2, V // 2
+    y, x = H // 2, W // 2
+    centre = np.clip(lf[uc, vc], 0, 1).copy()
+    hor = np.repeat(lf[uc, :, y], scale, axis=0)                  # [V·s, W, 3]
+    ver = np.repeat(lf[:, vc, :, x].transpose(1, 0, 2), scale, axis=1)   # [H, U·s, 3]
+    centre[y, :] = centre[y, :] * 0.5 + np.array([1.0, 0.2, 0.2]) * 0.5
+    centre[:, x] = centre[:, x] * 0.5 + np.array([0.2, 0.4, 1.0]) * 0.5
+    gap = 4
+    out = np.ones((H + gap + V * scale, W + gap + U * scale, 3))
+    out[:H, :W] = centre
+    out[H + gap:, :W] = hor
+    out[:H, W + gap:] = ver
+    return (np.clip(out, 0, 1) * 255 + 0.5).astype(np.uint8)
+
+
+def write_preview(path: Path, lf: np.ndarray) -> None:
+    import cv2
+
+    img = preview(lf)
+    with atomic_path(path, suffix=".png") as tmp:
+        cv2.imwrite(str(tmp), cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
+
+
+def write_outputs(out: str | Path, lf: np.ndarray, meta: dict) -> dict[str, float]:
+    """Write the three outputs; returns the seconds spent on each."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    times = {}
+    t = time.perf_counter()
+    save_npz(out / "lightfield.npz", lf, meta)
+    times["write lightfield.npz"] = time.perf_counter() - t
+    t = time.perf_counter()
+    write_views(out / "views", lf)
+    times["write views/"] = time.perf_counter() - t
+    t = time.perf_counter()
+    write_preview(out / "preview.png", lf)
+    times["write preview.png"] = time.perf_counter() - t
+    return times

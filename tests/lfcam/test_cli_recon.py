@@ -1,0 +1,88 @@
+"""simulate → reconstruct → evaluate through the command line, on a small dead-leaves scene."""
+import json
+
+import numpy as np
+import pytest
+
+from lfcam.cli import main
+from lfio import calibration as calib_io
+from lfio.lightfield import load_npz
+from recon.models import save_model
+from recon.unrolled import ModelConfig, UnrolledHQS
+
+
+@pytest.fixture(scope="module")
+def session(tmp_path_factory):
+    d = tmp_path_factory.mktemp("sim") / "s"
+    assert main(["simulate", "dead-leaves:3:24x28", "--shots", "2", "--out", str(d)]) == 0
+    return d
+
+
+def test_simulate_writes_a_verifiable_session_and_truth(session):
+    from lfio.session import Session
+
+    s = Session.open(session)
+    assert s.complete and s.n_shots == 2 and s.verify() == []
+    cal = calib_io.load(session / "truth" / "calibration.npz")
+    lf, _ = load_npz(session / "truth" / "lightfield.npz")
+    shots, _ = s.shots()
+    # the frames are Eq. 5 applied to the truth with the exported ψ
+    pred = np.einsum("nuvhwc,uvhwc->nhw", cal.psi, lf)
+    assert np.allclose(shots, pred, atol=1e-5)
+
+
+def test_reconstruct_then_evaluate_psnr_matches_numpy(session, tmp_path, capsys):
+    model = UnrolledHQS(ModelConfig(iterations=2, features=8))
+    save_model(tmp_path / "tiny", model)
+    out = tmp_path / "r"
+    assert main(["reconstruct", str(session), "--calibration", str(session / "truth" / "calibration.npz"),
+                 "--model", str(tmp_path / "tiny.safetensors"), "--tile", "16", "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "reconstruct" in printed and " s" in printed           # per-stage times
+    for f in ("lightfield.npz", "preview.png", "views/lf_5_5.png"):
+        assert (out / f).is_file()
+    assert main(["evaluate", str(out), str(session / "truth" / "lightfield.npz"), "--json"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    rec, _ = load_npz(out / "lightfield.npz")
+    truth, _ = load_npz(session / "truth" / "lightfield.npz")
+    mse = np.mean((rec.astype(np.float64) - truth) ** 2)
+    assert res["psnr"] == pytest.approx(10 * np.log10(1 / mse), abs=1e-9)
+    assert set(res) == {"psnr", "psnr_crop15", "ssim", "epi_ssim", "per_view_psnr"}
+    assert np.array(res["per_view_psnr"]).shape == (5, 5)
+
+
+def test_min_norm_needs_no_weights_and_default_explains_missing_model(session, tmp_path, capsys, monkeypatch):
+    import recon.methods as methods
+
+    monkeypatch.setattr(methods, "shipped_models", lambda: [])
+    cal = str(session / "truth" / "calibration.npz")
+    assert main(["reconstruct", str(session), "--calibration", cal, "--out", str(tmp_path / "x")]) == 2
+    err = capsys.readouterr().err
+    assert "no shipped cf-hqs model for N = 2" in err and "min-norm" in err
+    assert not (tmp_path / "x").exists()
+    assert main(["reconstruct", str(session), "--calibration", cal, "--method", "min-norm",
+                 "--out", str(tmp_path / "mn")]) == 0
+
+
+def test_mismatched_calibration_is_refused(session, tmp_path, capsys):
+    other = tmp_path / "o"
+    assert main(["simulate", "dead-leaves:3:24x28", "--shots", "1", "--out", str(other)]) == 0
+    assert main(["reconstruct", str(session), "--calibration", str(other / "truth" / "calibration.npz"),
+                 "--method", "min-norm", "--out", str(tmp_path / "r")]) == 2
+    assert "calibrated for N = 1 shots but the session has 2" in capsys.readouterr().err
+    cal = calib_io.load(session / "truth" / "calibration.npz")
+    cal.meta["cfa"] = "GBRG"
+    calib_io.save(tmp_path / "gbrg.npz", cal)
+    assert main(["reconstruct", str(session), "--calibration", str(tmp_path / "gbrg.npz"),
+                 "--method", "min-norm", "--out", str(tmp_path / "r")]) == 2
+    assert "CFA GBRG" in capsys.readouterr().err
+
+
+def test_bad_inputs_give_one_line_errors(tmp_path, capsys):
+    assert main(["simulate", str(tmp_path / "nope"), "--shots", "1", "--out", str(tmp_path / "s")]) == 2
+    assert "no such file or folder" in capsys.readouterr().err
+    assert main(["reconstruct", str(tmp_path), "--calibration", "x.npz", "--out", str(tmp_path / "r")]) == 2
+    assert "not a session" in capsys.readouterr().err
+    (tmp_path / "c.npz").write_bytes(b"junk")
+    assert main(["simulate", "dead-leaves", "--shots", "1", "--noise", "loud", "--out", str(tmp_path / "t")]) == 2
+    assert "unknown noise spec" in capsys.readouterr().err

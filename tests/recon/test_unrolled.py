@@ -1,0 +1,82 @@
+import pytest
+import torch
+
+from optics import cfa, modulation
+from optics.layout import psi_to_channels
+from recon.baselines import HQSTV, HQSTVParams, MinNorm
+from recon.unrolled import ModelConfig, UnrolledHQS
+
+
+def _batch(N=1, B=2, size=12, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    psi = torch.stack([modulation.independent(N, (5, 5), cfa.bayer((size, size)), g) for _ in range(B)])
+    psi = psi_to_channels(psi)
+    lf = torch.rand(B, 75, size, size, generator=g)
+    shots = torch.einsum("bnchw,bchw->bnhw", psi, lf)
+    return shots, psi, lf
+
+
+@pytest.mark.parametrize("prior", ["conv2d", "separable4d", "multiscale"])
+@pytest.mark.parametrize("step", ["closed-form", "gradient"])
+def test_shapes_dtypes_and_range(prior, step):
+    shots, psi, _ = _batch(N=2, size=11)
+    m = UnrolledHQS(ModelConfig(iterations=2, features=8, prior=prior, data_step=step))
+    out = m(shots, psi)
+    assert out.shape == (2, 75, 11, 11) and out.dtype == torch.float32
+    assert out.min() >= 0 and out.max() <= 1
+
+
+def test_differentiable_end_to_end_including_psi():
+    shots, psi, lf = _batch(N=1)
+    psi = psi.clone().requires_grad_(True)
+    m = UnrolledHQS(ModelConfig(iterations=2, features=8))
+    shots = torch.einsum("bnchw,bchw->bnhw", psi, lf)
+    loss = (m(shots, psi, clip=False) - lf).abs().mean()
+    loss.backward()
+    assert psi.grad is not None and psi.grad.abs().sum() > 0
+    assert all(p.grad is not None for p in m.parameters())
+    assert m.mu.grad.abs().sum() > 0
+
+
+def test_one_cf_iteration_with_identity_prior_equals_min_norm():
+    shots, psi, _ = _batch(N=2)
+    m = UnrolledHQS(ModelConfig(iterations=1, features=8, mu_init=1e-2))
+    with torch.no_grad():
+        m.prox[0].delta.zero_()   # Prox = identity
+    assert torch.allclose(m(shots, psi), MinNorm()(shots, psi), atol=1e-6)
+
+
+def test_mu_is_clamped_to_the_documented_range():
+    m = UnrolledHQS(ModelConfig(iterations=3, features=4))
+    with torch.no_grad():
+        m.mu.copy_(torch.tensor([-5.0, 0.5, 1e4]))
+    assert torch.allclose(m.mus(), torch.tensor([1e-2, 0.5, 1e2]))
+
+
+def test_paper_size_and_flops():
+    m = UnrolledHQS(ModelConfig())     # K = 12, F = 128: the paper's 5.6·10⁶ parameters
+    assert abs(sum(p.numel() for p in m.parameters()) - 5.6e6) < 0.05e6
+    gflop = m.flops_per_pixel() * 376 * 541 / 1e9
+    assert 2200 < gflop < 2400           # ≈ 2.3 TFLOP per 376×541 light field
+
+
+def test_config_round_trip_and_bad_config():
+    c = ModelConfig(iterations=3, features=16, prior="multiscale", data_step="gradient")
+    assert ModelConfig.from_json(c.to_json()) == c
+    with pytest.raises(ValueError, match="unknown data step"):
+        UnrolledHQS(ModelConfig(data_step="newton"))
+    with pytest.raises(ValueError, match="unknown prior"):
+        UnrolledHQS(ModelConfig(prior="transformer"))
+
+
+def test_hqs_tv_improves_on_min_norm_for_a_smooth_scene():
+    from scenes import dead_leaves
+    from optics.layout import lf_to_channels
+
+    lf = lf_to_channels(torch.from_numpy(dead_leaves((24, 24), (5, 5), seed=2)))[None]
+    g = torch.Generator().manual_seed(0)
+    psi = psi_to_channels(modulation.independent(1, (5, 5), cfa.bayer((24, 24)), g))[None]
+    shots = torch.einsum("bnchw,bchw->bnhw", psi, lf)
+    err_mn = (MinNorm()(shots, psi) - lf).pow(2).mean()
+    err_tv = (HQSTV(HQSTVParams(iterations=10))(shots, psi) - lf).pow(2).mean()
+    assert err_tv < 0.5 * err_mn
