@@ -177,8 +177,12 @@ class Session:
         with atomic_path(self.root / MANIFEST) as tmp:
             tmp.write_text(json.dumps(self.manifest, indent=1))
 
-    def add_frame(self, data: np.ndarray, record: FrameRecord) -> FrameRecord:
-        """Write ``data [H, W]`` (uint16 DN or float32) atomically as ``record.file``, then list it."""
+    def add_frame(self, data: np.ndarray, record: FrameRecord, write_manifest: bool = True) -> FrameRecord:
+        """Write ``data [H, W]`` (uint16 DN or float32) atomically as ``record.file``, then list it.
+
+        ``write_manifest=False`` defers the manifest rewrite (call :meth:`write_manifest` later, as
+        capture does in batches): a frame on disk but not yet listed is retaken by ``--resume``.
+        """
         import tifffile
 
         H, W = self.sensor.shape
@@ -196,8 +200,26 @@ class Session:
         record.time = record.time or now_iso()
         self.manifest["frames"] = [f for f in self.manifest["frames"] if f["file"] != record.file]
         self.manifest["frames"].append(record.to_json())
-        self.write_manifest()
+        if write_manifest:
+            self.write_manifest()
         return record
+
+    def check_frame(self, record: FrameRecord) -> str | None:
+        """The problem with one listed frame (missing, no checksum, checksum mismatch), or None."""
+        p = self.root / record.file
+        if not p.is_file():
+            return f"{record.file}: missing"
+        if not record.sha256:
+            return f"{record.file}: no checksum in the manifest"
+        if sha256_file(p) != record.sha256:
+            return f"{record.file}: checksum mismatch"
+        return None
+
+    def remove_frame(self, file: str, delete: bool = True) -> None:
+        """Unlist ``file`` (and delete it from disk): used by ``--resume`` before retaking a bad frame."""
+        self.manifest["frames"] = [f for f in self.manifest["frames"] if f["file"] != file]
+        if delete:
+            (self.root / file).unlink(missing_ok=True)
 
     def mark_complete(self) -> None:
         self.manifest["complete"] = True
@@ -261,13 +283,9 @@ class Session:
         listed = set()
         for r in self.frames:
             listed.add(r.file)
-            p = self.root / r.file
-            if not p.is_file():
-                problems.append(f"{r.file}: missing")
-            elif not r.sha256:
-                problems.append(f"{r.file}: no checksum in the manifest")
-            elif sha256_file(p) != r.sha256:
-                problems.append(f"{r.file}: checksum mismatch")
+            problem = self.check_frame(r)
+            if problem:
+                problems.append(problem)
         fdir = self.root / FRAMES
         if fdir.is_dir():
             for p in sorted(fdir.iterdir()):

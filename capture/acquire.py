@@ -1,0 +1,271 @@
+"""Run a plan on the devices and write the session (see ``lfio.session`` for the format).
+
+Guarantees:
+
+* every frame is written atomically (temp file + rename) with its sha256 before the manifest
+  lists it; the manifest is replaced atomically (batched: at most ``manifest_every_s`` behind the frames,
+  and always at the end or on Ctrl-C), so an interrupted session can be verified and resumed;
+* the stage is moved only when the position changes, and the camera never exposes while the stage is
+  BUSY: :meth:`Stage.wait_idle` (IDLE + settle) after every move and a final ``is_busy()`` check
+  right before each exposure;
+* each FrameRecord carries ``stage = {"commanded": [µm], "measured": [µm] read back after the move,
+  "mask_px": [px]}``, the light state, exposure, gain, sha256 and time;
+* ``resume=True`` reopens the session, checks it was started with the same plan, keeps every listed
+  frame whose checksum is good, and retakes the rest (missing, corrupt, or never listed).
+
+Frames are written by one background thread while the camera exposes the next frame, so file I/O
+does not add to the wall time.
+"""
+from __future__ import annotations
+
+import queue
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from capture.devices import Camera, LightSource, LightState, Stage, StageError
+from capture.plans import Plan, StageMapping, Step
+from lfio.session import FrameRecord, SessionError, Session, now_iso, SensorInfo, FRAMES
+
+
+class Cover:
+    """Blocks the scene for dark frames (lens cap / the calibration light mounted). This one asks the
+    user at the terminal; the simulator has its own. ``set(True)`` = covered."""
+
+    def __init__(self, prompt=input, out=sys.stderr):
+        self.prompt = prompt
+        self.out = out
+        self.covered: bool | None = None
+
+    def set(self, covered: bool) -> None:
+        if covered == self.covered:
+            return
+        if self.covered is None and not covered:
+            self.covered = covered            # the scene is assumed open at the start
+            return
+        msg = ("Cover the lens (cap, or the calibration light in front of it) and press Enter: " if covered
+               else "Uncover the lens (remove the cap) and press Enter: ")
+        try:
+            self.prompt(msg)
+        except EOFError:
+            raise StageError("dark frames need the lens covered but there is no terminal to ask: "
+                             "use --darks 0 or run interactively") from None
+        self.covered = covered
+
+
+class NoCover:
+    """For setups where covering is done by the plan's hardware itself (or not needed)."""
+
+    def set(self, covered: bool) -> None:
+        pass
+
+
+@dataclass
+class AcquireStats:
+    frames_taken: int = 0
+    frames_kept: int = 0
+    moves: int = 0
+    exposure_s: float = 0.0
+    move_wait_s: float = 0.0
+    wall_s: float = 0.0
+    retaken: list = field(default_factory=list)
+
+
+class _Writer:
+    """One background thread writing frames in order; errors resurface on the next call."""
+
+    def __init__(self, session: Session, manifest_every_s: float = 0.5, threaded: bool = True):
+        self.session = session
+        self.every = manifest_every_s
+        self.q: queue.Queue = queue.Queue(maxsize=16)
+        self.error: BaseException | None = None
+        self._last_manifest = time.monotonic()
+        self.threaded = threaded
+        if threaded:
+            self.t = threading.Thread(target=self._run, name="session-writer", daemon=True)
+            self.t.start()
+
+    def _write(self, data, record) -> None:
+        self.session.add_frame(data, record, write_manifest=False)
+        now = time.monotonic()
+        if (self.threaded and self.q.empty() and now - self._last_manifest >= self.every) or not self.threaded:
+            self.session.write_manifest()
+            self._last_manifest = now
+
+    def _run(self) -> None:
+        while True:
+            item = self.q.get()
+            try:
+                if item is None:
+                    return
+                if self.error is None:
+                    self._write(*item)
+            except BaseException as e:   # noqa: BLE001 (re-raised in the main thread)
+                self.error = e
+            finally:
+                self.q.task_done()
+
+    def submit(self, data: np.ndarray, record: FrameRecord) -> None:
+        if self.error is not None:
+            raise self.error
+        if self.threaded:
+            self.q.put((data, record))
+        else:
+            self._write(data, record)
+
+    def close(self) -> None:
+        """Finish every queued frame and write the manifest."""
+        if self.threaded:
+            self.q.put(None)
+            self.t.join()
+        self.session.write_manifest()
+        if self.error is not None:
+            raise self.error
+
+
+def _sensor_info(camera: Camera) -> SensorInfo:
+    return SensorInfo(shape=tuple(camera.shape), black_level=float(camera.black_level),
+                      white_level=float(camera.white_level), bits=int(camera.bits), cfa=camera.cfa)
+
+
+def _open_for_resume(out: Path, plan: Plan, camera: Camera) -> tuple[Session, set[str], list[str]]:
+    session = Session.open(out)
+    if session.manifest.get("plan") != plan.to_json():
+        raise SessionError(f"{out}: the session was started with a different plan "
+                           f"({session.manifest.get('plan', {}).get('kind')}, "
+                           f"{session.manifest.get('plan', {}).get('n_frames')} frames); "
+                           f"use a new --out or the same options as before")
+    if tuple(session.sensor.shape) != tuple(camera.shape):
+        raise SessionError(f"{out}: the session's sensor is {list(session.sensor.shape)} but the camera "
+                           f"delivers {list(camera.shape)}")
+    wanted = {s.file for s in plan.steps}
+    good, retake = set(), []
+    for rec in session.frames:
+        problem = session.check_frame(rec) if rec.file in wanted else f"{rec.file}: not in the plan"
+        if problem:
+            retake.append(problem)
+            session.remove_frame(rec.file)
+        else:
+            good.add(rec.file)
+    fdir = out / FRAMES
+    for p in fdir.iterdir():           # half-written temporaries and unlisted frames
+        rel = f"{FRAMES}/{p.name}"
+        if rel not in good:
+            if not p.name.startswith("."):
+                retake.append(f"{rel}: on disk but not in the manifest")
+            p.unlink(missing_ok=True)
+    session.manifest["complete"] = False
+    session.manifest.setdefault("resumed", []).append(now_iso())
+    session.write_manifest()
+    return session, good, retake
+
+
+def acquire(out: str | Path, plan: Plan, camera: Camera, stage: Stage, light: LightSource,
+            mapping: StageMapping, *, resume: bool = False, progress: bool = True, cover=None,
+            mask_id: str = "", seed: int | None = None, devices_extra: dict | None = None, on_frame=None,
+            threaded_writer: bool = True, stop_after: int | None = None, stats: AcquireStats | None = None
+            ) -> Session:
+    """Take every frame of ``plan`` and write the session at ``out``; returns the complete session.
+
+    ``cover``: a :class:`Cover`-like object (``set(bool)``) for the plan's covered steps (default:
+    ask at the terminal); ``on_frame(step, record)`` is called after each exposure (the simulator
+    uses it to note the true stage position); ``stop_after`` stops (raising ``KeyboardInterrupt``)
+    after that many new frames — for tests of interrupted sessions.
+    """
+    from tqdm import tqdm
+
+    out = Path(out)
+    cover = cover if cover is not None else Cover()
+    stats = stats if stats is not None else AcquireStats()
+    t_start = time.monotonic()
+    if resume:
+        session, good, stats.retaken = _open_for_resume(out, plan, camera)
+    else:
+        devices = {"camera": camera.info(), "stage": stage.info(), "light": light.info()}
+        devices.update(devices_extra or {})
+        session = Session.create(out, _sensor_info(camera), plan.to_json(), devices=devices, mask_id=mask_id,
+                                 seed=seed)
+        session.manifest["stage_to_mask"] = mapping.to_json()
+        session.write_manifest()
+        good = set()
+    todo = [s for s in plan.steps if s.file not in good]
+    stats.frames_kept = plan.n_frames - len(todo)
+    writer = _Writer(session, threaded=threaded_writer)
+    bar = tqdm(total=plan.n_frames, initial=stats.frames_kept, disable=not progress, unit="frame",
+               desc=f"capture {plan.kind}", file=sys.stderr, dynamic_ncols=True)
+    here: tuple | None = None
+    measured: list[float] | None = None
+    try:
+        for step in todo:
+            if step.position_um is not None and step.position_um != here:
+                t0 = time.monotonic()
+                stage.move_abs(step.position_um)          # waits for IDLE + settle
+                stats.move_wait_s += time.monotonic() - t0
+                stats.moves += 1
+                here = step.position_um
+                measured = list(stage.position())
+            if measured is None:
+                measured = list(stage.position())
+            cover.set(step.covered)
+            light.apply(step.light)
+            if camera.exposure != step.exposure:
+                camera.set_exposure(step.exposure)
+            if stage.is_busy():
+                raise StageError("the stage reports BUSY right before an exposure: refusing to expose "
+                                 "while the mask moves")
+            t_exp = now_iso()
+            data = camera.capture()
+            stats.exposure_s += step.exposure
+            rec = FrameRecord(
+                file=step.file, role=step.role, shot=step.shot, repeat=step.repeat,
+                stage={"commanded": None if step.position_um is None else list(step.position_um),
+                       "measured": measured, "mask_px": mapping.um_to_px(measured)},
+                light=dict(step.light.to_json(), covered=step.covered), exposure=float(camera.exposure),
+                gain=float(camera.gain), time=t_exp, frames_averaged=1)
+            if on_frame is not None:
+                on_frame(step, rec)
+            writer.submit(np.ascontiguousarray(data, dtype=np.uint16), rec)
+            stats.frames_taken += 1
+            bar.update(1)
+            if stop_after is not None and stats.frames_taken >= stop_after:
+                raise KeyboardInterrupt
+    except BaseException:
+        try:
+            writer.close()          # frames already exposed are complete: keep them
+        finally:
+            bar.close()
+        raise
+    writer.close()
+    bar.close()
+    try:
+        light.off()
+    except Exception:
+        pass
+    session.manifest["complete"] = True
+    session.manifest["finished"] = now_iso()
+    session.write_manifest()
+    stats.wall_s = time.monotonic() - t_start
+    return session
+
+
+def verify_session(root: str | Path) -> list[str]:
+    """Session.verify plus plan completeness: every frame the plan asks for is listed."""
+    from capture.plans import plan_from_json
+
+    session = Session.open(root)
+    problems = session.verify()
+    plan = session.manifest.get("plan") or {}
+    if plan.get("kind") in ("shots", "calibration") and "positions_um" in plan:
+        try:
+            steps = plan_from_json(plan).steps
+        except (KeyError, TypeError, ValueError) as e:
+            return problems + [f"the manifest's plan cannot be read ({e})"]
+        listed = {f.file for f in session.frames}
+        missing = [s.file for s in steps if s.file not in listed]
+        if missing:
+            problems.append(f"{len(missing)} of {len(steps)} planned frames not taken (first: {missing[0]})")
+    return problems

@@ -1,0 +1,146 @@
+"""OpenCV camera driver (``cv2.VideoCapture``) for USB / machine-vision cameras.
+
+Reconstruction needs the raw CFA mosaic, so the driver asks for it: ``CAP_PROP_CONVERT_RGB = 0``
+(and, where the backend hands out an undecoded buffer, reshapes a 16-bit raw buffer of H·W
+values). A camera that still delivers 3-channel frames can only give demosaiced RGB: the driver
+refuses it with a clear :class:`~capture.devices.CameraError`.
+
+OpenCV does not know the sensor's CFA phase or black/white levels: they are given to the
+driver (``cfa``, ``black_level``, ``white_level``; defaults: RGGB, 0, full range of the delivered dtype).
+Exposure: ``CAP_PROP_EXPOSURE`` units depend on the backend; the driver sends
+``seconds × exposure_scale`` (default 10⁴, V4L2's 100 µs units) and reads it back.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from capture.devices import CameraError
+
+
+class OpenCVCamera:
+    """A :class:`capture.devices.Camera` on ``cv2.VideoCapture(index[, backend])``.
+
+    ``capture_factory(index)`` (or ``capture_factory(index, backend)``) makes the capture object
+    (default ``cv2.VideoCapture``); anything with ``isOpened``, ``set``, ``get``, ``read`` and
+    ``release`` works.
+    """
+
+    def __init__(self, index: int | str = 0, cfa: str = "RGGB", black_level: float = 0.0,
+                 white_level: float | None = None, bits: int | None = None, backend: int | None = None,
+                 exposure: float | None = None, gain: float | None = None, exposure_scale: float = 1e4,
+                 capture_factory=None):
+        import cv2
+
+        self._cv2 = cv2
+        factory = capture_factory or cv2.VideoCapture
+        self.index = index
+        self._cap = factory(index) if backend is None else factory(index, backend)
+        if self._cap is None or not self._cap.isOpened():
+            raise CameraError(f"OpenCV camera {index}: cannot open it (no such device, in use by another "
+                              f"program, or no permission on /dev/video*)")
+        self._cap.set(cv2.CAP_PROP_CONVERT_RGB, 0)
+        self.exposure_scale = exposure_scale
+        self._exposure = float("nan")
+        self._gain = 1.0
+        self.exposure_settable = True
+        if exposure is not None:
+            self.set_exposure(exposure)
+        if gain is not None:
+            self.set_gain(gain)
+        probe = self._read()
+        self._shape = probe.shape
+        self._dtype = probe.dtype
+        self._cfa = cfa.upper()
+        self._bits = bits or (16 if probe.dtype == np.uint16 else 8)
+        self._black = float(black_level)
+        self._white = float(white_level if white_level is not None else 2 ** self._bits - 1)
+
+    def _read(self) -> np.ndarray:
+        ok, frame = self._cap.read()
+        if not ok or frame is None:
+            raise CameraError(f"OpenCV camera {self.index}: no frame (camera unplugged or stream stopped)")
+        frame = np.asarray(frame)
+        if frame.ndim == 3 and frame.shape[2] == 1:
+            frame = frame[:, :, 0]
+        if frame.ndim == 3:
+            raise CameraError(f"OpenCV camera {self.index}: the camera/backend only delivers demosaiced "
+                              f"{frame.shape[2]}-channel colour frames, even with CAP_PROP_CONVERT_RGB=0; "
+                              f"reconstruction needs the raw Bayer mosaic (use a raw/Bayer pixel format such "
+                              f"as BA81/RG16 or the tethered RAW driver)")
+        if frame.ndim == 1 or (frame.ndim == 2 and frame.shape[0] == 1):
+            H = int(self._cap.get(self._cv2.CAP_PROP_FRAME_HEIGHT))
+            W = int(self._cap.get(self._cv2.CAP_PROP_FRAME_WIDTH))
+            buf = frame.reshape(-1).view(np.uint8)
+            if buf.size == 2 * H * W:
+                frame = buf.view("<u2").reshape(H, W)
+            elif buf.size == H * W:
+                frame = buf.reshape(H, W)
+            else:
+                raise CameraError(f"OpenCV camera {self.index}: raw buffer of {buf.size} bytes does not match "
+                                  f"{H}x{W} 8- or 16-bit pixels")
+        if frame.dtype not in (np.uint8, np.uint16):
+            raise CameraError(f"OpenCV camera {self.index}: unsupported pixel type {frame.dtype}")
+        return frame
+
+    # -- Camera interface -------------------------------------------------------------------
+    @property
+    def shape(self) -> tuple[int, int]:
+        return tuple(self._shape)  # type: ignore[return-value]
+
+    @property
+    def cfa(self) -> str:
+        return self._cfa
+
+    @property
+    def black_level(self) -> float:
+        return self._black
+
+    @property
+    def white_level(self) -> float:
+        return self._white
+
+    @property
+    def bits(self) -> int:
+        return self._bits
+
+    @property
+    def exposure(self) -> float:
+        return self._exposure
+
+    @property
+    def gain(self) -> float:
+        return self._gain
+
+    def set_exposure(self, seconds: float) -> None:
+        cv2 = self._cv2
+        ok = self._cap.set(cv2.CAP_PROP_EXPOSURE, seconds * self.exposure_scale)
+        got = self._cap.get(cv2.CAP_PROP_EXPOSURE)
+        if not ok or got <= 0:
+            self.exposure_settable = False
+            self._exposure = float(seconds)   # as asked; the camera's own auto exposure may differ
+            return
+        self._exposure = float(got) / self.exposure_scale
+
+    def set_gain(self, gain: float) -> None:
+        ok = self._cap.set(self._cv2.CAP_PROP_GAIN, gain)
+        self._gain = float(self._cap.get(self._cv2.CAP_PROP_GAIN)) if ok else float(gain)
+
+    def capture(self) -> np.ndarray:
+        f = self._read()
+        if f.shape != self._shape:
+            raise CameraError(f"OpenCV camera {self.index}: frame size changed from {self._shape} to {f.shape}")
+        return f.astype(np.uint16)
+
+    def capture_average(self, k: int) -> np.ndarray:
+        return np.mean([self.capture().astype(np.float64) for _ in range(k)], axis=0).astype(np.float32)
+
+    def info(self) -> dict:
+        return {"kind": "opencv", "index": self.index, "shape": list(self._shape), "dtype": str(self._dtype),
+                "cfa": self._cfa, "black_level": self._black, "white_level": self._white,
+                "exposure_scale": self.exposure_scale, "exposure_settable": self.exposure_settable}
+
+    def close(self) -> None:
+        try:
+            self._cap.release()
+        except Exception:
+            pass

@@ -1,0 +1,223 @@
+"""Tethered RAW camera: trigger a shot, wait for a complete new RAW file, read it with rawpy.
+
+The camera (or its tethering software: gphoto2, Capture One, EOS Utility …) writes RAW files
+(DNG, CR2, CR3, NEF, ARW, RAF, ORF, RW2, PEF) into a folder. The driver remembers which files
+exist, fires the trigger, and waits until a *new* file has stopped growing and rawpy opens it.
+The mosaic is ``raw_image_visible``; the colour of each pixel is ``raw_colors_visible``;
+``black_level_per_channel`` is indexed by colour index (not by tile position);
+the linear measurement is ``(raw − black[colour]) / (white − black[colour])``.
+"""
+from __future__ import annotations
+
+import shlex
+import subprocess
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from capture.devices import CameraError, DeviceTimeout
+
+RAW_EXTENSIONS = (".dng", ".cr2", ".cr3", ".nef", ".arw", ".raf", ".orf", ".rw2", ".pef", ".srw")
+
+
+@dataclass
+class RawFrame:
+    """One RAW file decoded: ``mosaic`` uint16 [H, W]; ``colors`` uint8 [H, W] colour index per pixel;
+    ``black_per_colour`` DN indexed by colour index; ``white`` DN; ``cfa`` e.g. "RGGB" (tile at (0, 0))."""
+
+    path: Path
+    mosaic: np.ndarray
+    colors: np.ndarray
+    pattern: np.ndarray
+    color_desc: str
+    black_per_colour: list[float]
+    white: float
+    cfa: str
+
+    @property
+    def black_map(self) -> np.ndarray:
+        """Black level per pixel ``[H, W]`` (DN)."""
+        return np.asarray(self.black_per_colour, np.float64)[self.colors]
+
+    def normalise(self) -> np.ndarray:
+        """``(raw − black[colour]) / (white − black[colour])`` as float32 [H, W]."""
+        b = self.black_map
+        return ((self.mosaic.astype(np.float64) - b) / (self.white - b)).astype(np.float32)
+
+
+def read_raw(path: str | Path) -> RawFrame:
+    """Decode a RAW file with rawpy (any format LibRaw reads)."""
+    import rawpy
+
+    path = Path(path)
+    try:
+        with rawpy.imread(str(path)) as r:
+            mosaic = np.array(r.raw_image_visible, dtype=np.uint16)
+            colors = np.array(r.raw_colors_visible, dtype=np.uint8)
+            pattern = np.array(r.raw_pattern)
+            desc = r.color_desc.decode("ascii", "replace")
+            black = [float(b) for b in r.black_level_per_channel]
+            white = float(r.white_level)
+    except (rawpy.LibRawError, OSError) as e:
+        raise CameraError(f"{path}: not a readable RAW file ({e})") from None
+    if pattern.shape != (2, 2):
+        raise CameraError(f"{path}: CFA pattern {pattern.shape} is not a 2x2 Bayer tile (X-Trans is not supported)")
+    tile = colors[:2, :2]
+    letters = "".join(desc[int(c)] for c in tile.reshape(-1))
+    cfa = letters.replace("g", "G")
+    if sorted(cfa) != ["B", "G", "G", "R"]:
+        raise CameraError(f"{path}: CFA {cfa!r} is not a Bayer pattern")
+    return RawFrame(path, mosaic, colors, pattern, desc, black, white, cfa)
+
+
+class TetheredRawCamera:
+    """A :class:`capture.devices.Camera` reading RAW files that appear in ``folder``.
+
+    ``trigger``: a callable ``trigger(exposure_s, gain)``, a shell command (``{exposure}`` and
+    ``{gain}`` are substituted; e.g. ``"gphoto2 --set-config shutterspeed={exposure} --trigger-capture"``),
+    or None (the user or the tethering software fires the camera; the driver just waits).
+    ``timeout_s``: for a file to appear; ``stable_s``: how long its size must stay constant.
+    Sensor properties (shape, CFA, levels) come from the first file read (``probe()`` takes one
+    shot if needed). ``delete_after_read`` removes the RAW file once its mosaic is in memory.
+    """
+
+    def __init__(self, folder: str | Path, trigger=None, exposure: float = 0.05, gain: float = 1.0,
+                 timeout_s: float = 30.0, poll_s: float = 0.01, stable_s: float = 0.03,
+                 extensions: tuple[str, ...] = RAW_EXTENSIONS, delete_after_read: bool = False):
+        self.folder = Path(folder)
+        if not self.folder.is_dir():
+            raise CameraError(f"tethered camera: {self.folder} is not a folder (where the camera writes its RAW files)")
+        self.trigger = trigger
+        self._exposure = float(exposure)
+        self._gain = float(gain)
+        self.timeout_s = timeout_s
+        self.poll_s = poll_s
+        self.stable_s = stable_s
+        self.extensions = tuple(e.lower() for e in extensions)
+        self.delete_after_read = delete_after_read
+        self._last: RawFrame | None = None
+        self.files_read = 0
+
+    def _raw_files(self) -> dict[Path, int]:
+        out = {}
+        for p in self.folder.iterdir():
+            if p.suffix.lower() in self.extensions and not p.name.startswith("."):
+                try:
+                    out[p] = p.stat().st_size
+                except OSError:
+                    pass
+        return out
+
+    def _fire(self) -> None:
+        if self.trigger is None:
+            return
+        if callable(self.trigger):
+            self.trigger(self._exposure, self._gain)
+            return
+        cmd = str(self.trigger).format(exposure=self._exposure, gain=self._gain)
+        r = subprocess.run(shlex.split(cmd), capture_output=True, text=True)
+        if r.returncode != 0:
+            raise CameraError(f"tethered camera: trigger command {cmd!r} failed ({r.returncode}): "
+                              f"{(r.stderr or r.stdout).strip()[:200]}")
+
+    def wait_new_file(self, before: set[Path]) -> Path:
+        """Wait until a RAW file not in ``before`` exists, has a stable size and opens with rawpy."""
+        import rawpy
+
+        deadline = time.monotonic() + self.timeout_s
+        sizes: dict[Path, tuple[int, float]] = {}
+        while time.monotonic() < deadline:
+            now = time.monotonic()
+            for p, size in sorted(self._raw_files().items()):
+                if p in before or size == 0:
+                    continue
+                prev = sizes.get(p)
+                if prev is None or prev[0] != size:
+                    sizes[p] = (size, now)
+                    continue
+                if now - prev[1] >= self.stable_s:
+                    try:
+                        with rawpy.imread(str(p)) as r:
+                            r.raw_image_visible  # noqa: B018 (forces decoding: a truncated file fails here)
+                        return p
+                    except Exception:
+                        sizes[p] = (size, now)   # still being written: wait for more
+            time.sleep(self.poll_s)
+        raise DeviceTimeout(f"tethered camera: no complete new RAW file in {self.folder} within {self.timeout_s:g} s "
+                            f"(is the camera tethered to this folder, and did it fire?)")
+
+    def shoot(self) -> RawFrame:
+        """Trigger, wait for the file, decode it."""
+        before = set(self._raw_files())
+        self._fire()
+        path = self.wait_new_file(before)
+        frame = read_raw(path)
+        if self._last is not None and frame.mosaic.shape != self._last.mosaic.shape:
+            raise CameraError(f"{path}: {frame.mosaic.shape} differs from the previous frames' {self._last.mosaic.shape}")
+        self._last = frame
+        self.files_read += 1
+        if self.delete_after_read:
+            path.unlink(missing_ok=True)
+        return frame
+
+    def probe(self) -> RawFrame:
+        return self._last if self._last is not None else self.shoot()
+
+    # -- Camera interface -------------------------------------------------------------------
+    @property
+    def shape(self) -> tuple[int, int]:
+        return tuple(self.probe().mosaic.shape)  # type: ignore[return-value]
+
+    @property
+    def cfa(self) -> str:
+        return self.probe().cfa
+
+    @property
+    def black_level(self) -> float:
+        f = self.probe()
+        return float(np.mean([f.black_per_colour[c] for c in f.colors[:2, :2].reshape(-1)]))
+
+    @property
+    def white_level(self) -> float:
+        return self.probe().white
+
+    @property
+    def bits(self) -> int:
+        return int(np.ceil(np.log2(self.probe().white + 1)))
+
+    @property
+    def exposure(self) -> float:
+        return self._exposure
+
+    @property
+    def gain(self) -> float:
+        return self._gain
+
+    def set_exposure(self, seconds: float) -> None:
+        self._exposure = float(seconds)
+
+    def set_gain(self, gain: float) -> None:
+        self._gain = float(gain)
+
+    def capture(self) -> np.ndarray:
+        return self.shoot().mosaic
+
+    def capture_average(self, k: int) -> np.ndarray:
+        return np.mean([self.capture().astype(np.float64) for _ in range(k)], axis=0).astype(np.float32)
+
+    def info(self) -> dict:
+        d = {"kind": "tethered-raw", "folder": str(self.folder),
+             "trigger": None if self.trigger is None else (getattr(self.trigger, "__name__", None) or
+                                                            type(self.trigger).__name__ if callable(self.trigger)
+                                                            else str(self.trigger))}
+        if self._last is not None:
+            f = self._last
+            d.update({"cfa": f.cfa, "white_level": f.white, "color_desc": f.color_desc,
+                      "black_level_per_channel": f.black_per_colour,
+                      "black_level_per_cfa": [f.black_per_colour[c] for c in f.colors[:2, :2].reshape(-1)]})
+        return d
+
+    def close(self) -> None:
+        pass

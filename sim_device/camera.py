@@ -1,0 +1,224 @@
+"""Simulated cameras on the bench: direct (:class:`SimCamera`), OpenCV-style
+(:class:`SimVideoCapture` for :class:`capture.opencv_camera.OpenCVCamera`) and tethered
+(:class:`SimTetheredShooter` writing DNGs for :class:`capture.tethered.TetheredRawCamera`).
+
+Every frame is rendered by :meth:`sim_device.bench.Bench.expose` at the stage's true position
+and the current light state, with the exact Eq. 36 noise; exposure scales signal and shot noise.
+With ``realtime=True`` a capture takes the exposure time (plus ``readout_s``) of wall time, the
+rendering happening during it.
+"""
+from __future__ import annotations
+
+import io
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+from sim_device.bench import Bench
+
+CFA_CODES = {"R": 0, "G": 1, "B": 2}
+
+
+class SimCamera:
+    """A :class:`capture.devices.Camera` rendering the bench. ``strict``: refuse to expose while the
+    stage moves (a capture-layer bug; the bench counts such frames in ``exposed_while_moving`` anyway)."""
+
+    def __init__(self, bench: Bench, exposure: float = 0.05, gain: float = 1.0, realtime: bool = False,
+                 readout_s: float = 0.0, strict: bool = False):
+        self.bench = bench
+        self._exposure = float(exposure)
+        self._gain = float(gain)
+        self.realtime = realtime
+        self.readout_s = readout_s
+        self.strict = strict
+        self.exposure_time_total = 0.0
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.bench.shape
+
+    @property
+    def cfa(self) -> str:
+        return self.bench.cfa_name
+
+    @property
+    def black_level(self) -> float:
+        return self.bench.black_level
+
+    @property
+    def white_level(self) -> float:
+        return self.bench.white_level
+
+    @property
+    def bits(self) -> int:
+        return self.bench.sensor.bits
+
+    @property
+    def exposure(self) -> float:
+        return self._exposure
+
+    @property
+    def gain(self) -> float:
+        return self._gain
+
+    def set_exposure(self, seconds: float) -> None:
+        if not seconds > 0:
+            raise ValueError(f"exposure must be > 0 s, got {seconds}")
+        self._exposure = float(seconds)
+
+    def set_gain(self, gain: float) -> None:
+        if not gain > 0:
+            raise ValueError(f"gain must be > 0, got {gain}")
+        self._gain = float(gain)
+
+    def capture(self) -> np.ndarray:
+        from capture.devices import CameraError
+
+        if self.strict and self.bench.stage_moving():
+            raise CameraError("simulated camera: exposure started while the stage is moving (BUSY)")
+        t0 = time.monotonic()
+        frame = self.bench.expose(self._exposure, self._gain)
+        self.exposure_time_total += self._exposure
+        if self.realtime:
+            rest = t0 + self._exposure + self.readout_s - time.monotonic()
+            if rest > 0:
+                time.sleep(rest)
+        return frame
+
+    def capture_average(self, k: int) -> np.ndarray:
+        return np.mean([self.capture().astype(np.float64) for _ in range(k)], axis=0).astype(np.float32)
+
+    def info(self) -> dict:
+        return {"kind": "sim", "bench": self.bench.info(), "realtime": self.realtime, "readout_s": self.readout_s,
+                "black_level_per_cfa": self.bench.black_tile.reshape(-1).tolist()}
+
+    def close(self) -> None:
+        pass
+
+
+class SimVideoCapture:
+    """A ``cv2.VideoCapture`` look-alike. With ``CAP_PROP_CONVERT_RGB`` = 0 and ``raw=True`` ``read()``
+    gives the uint16 mosaic; otherwise an 8-bit BGR demosaiced frame (as a camera that cannot give raw)."""
+
+    def __init__(self, bench: Bench, raw: bool = True, exposure_scale: float = 1e4, realtime: bool = False):
+        import cv2
+
+        self._cv2 = cv2
+        self.cam = SimCamera(bench, realtime=realtime)
+        self.raw = raw
+        self.exposure_scale = exposure_scale
+        self.props = {cv2.CAP_PROP_CONVERT_RGB: 1.0, cv2.CAP_PROP_EXPOSURE: self.cam.exposure * exposure_scale,
+                      cv2.CAP_PROP_GAIN: 1.0, cv2.CAP_PROP_FRAME_WIDTH: float(bench.shape[1]),
+                      cv2.CAP_PROP_FRAME_HEIGHT: float(bench.shape[0])}
+        self.opened = True
+
+    def isOpened(self) -> bool:  # noqa: N802 (OpenCV's name)
+        return self.opened
+
+    def set(self, prop: int, value: float) -> bool:
+        cv2 = self._cv2
+        if prop == cv2.CAP_PROP_EXPOSURE:
+            self.cam.set_exposure(value / self.exposure_scale)
+        elif prop == cv2.CAP_PROP_GAIN:
+            self.cam.set_gain(value)
+        elif prop not in self.props:
+            return False
+        self.props[prop] = float(value)
+        return True
+
+    def get(self, prop: int) -> float:
+        return self.props.get(prop, 0.0)
+
+    def read(self):
+        if not self.opened:
+            return False, None
+        mosaic = self.cam.capture()
+        if self.raw and self.props[self._cv2.CAP_PROP_CONVERT_RGB] == 0:
+            return True, mosaic
+        code = {"RGGB": self._cv2.COLOR_BayerRG2BGR, "GRBG": self._cv2.COLOR_BayerGR2BGR,
+                "GBRG": self._cv2.COLOR_BayerGB2BGR, "BGGR": self._cv2.COLOR_BayerBG2BGR}[self.cam.cfa]
+        bgr16 = self._cv2.cvtColor(mosaic, code)
+        return True, (bgr16 >> 8).astype(np.uint8)
+
+    def release(self) -> None:
+        self.opened = False
+
+
+def write_dng(path: str | Path | io.BytesIO, mosaic: np.ndarray, cfa: str = "RGGB",
+              black_per_cfa=(0, 0, 0, 0), white: int = 65535, model: str = "lfcam sim") -> None:
+    """Write an uncompressed single-channel CFA DNG (tifffile) that LibRaw/rawpy reads bit-exactly.
+
+    ``mosaic`` uint16 [H, W]; ``cfa`` the 2×2 phase of pixel (0, 0); ``black_per_cfa`` the black
+    level of the four tile positions (row-major, DNG BlackLevelRepeatDim 2×2); ``white`` WhiteLevel.
+    """
+    import tifffile
+
+    if mosaic.dtype != np.uint16 or mosaic.ndim != 2:
+        raise ValueError(f"a DNG mosaic must be uint16 [H, W], got {mosaic.dtype} {list(mosaic.shape)}")
+    pattern = tuple(CFA_CODES[c] for c in cfa.upper())
+    identity = tuple(v for x in (1, 0, 0, 0, 1, 0, 0, 0, 1) for v in (x, 1))
+    tags = [
+        (271, "s", 0, "lfcam", True),                       # Make
+        (272, "s", 0, model, True),                         # Model
+        (50706, "B", 4, (1, 4, 0, 0), True),                # DNGVersion
+        (50707, "B", 4, (1, 1, 0, 0), True),                # DNGBackwardVersion
+        (50708, "s", 0, model, True),                       # UniqueCameraModel
+        (33421, "H", 2, (2, 2), True),                      # CFARepeatPatternDim
+        (33422, "B", 4, pattern, True),                     # CFAPattern
+        (50710, "B", 3, (0, 1, 2), True),                   # CFAPlaneColor
+        (50713, "H", 2, (2, 2), True),                      # BlackLevelRepeatDim
+        (50714, "H", 4, tuple(int(round(b)) for b in black_per_cfa), True),   # BlackLevel
+        (50717, "H", 1, int(white), True),                  # WhiteLevel
+        (50721, "2i", 9, identity, True),                   # ColorMatrix1 (identity: no colour science here)
+        (50778, "H", 1, 21, True),                          # CalibrationIlluminant1 = D65
+    ]
+    tifffile.imwrite(path, mosaic, photometric=32803, compression=None, extratags=tags, subfiletype=0,
+                     metadata=None)
+
+
+class SimTetheredShooter:
+    """The trigger of a simulated tethered camera: each call renders one frame on the bench and writes
+    ``IMG_NNNN.DNG`` into ``folder``, in two chunks ``write_delay_s`` apart (as a camera transferring
+    a file), in a background thread when ``background=True``. Usable as the ``trigger`` of
+    :class:`capture.tethered.TetheredRawCamera` (which passes exposure and gain)."""
+
+    def __init__(self, bench: Bench, folder: str | Path, write_delay_s: float = 0.0, background: bool = False,
+                 realtime: bool = False, start: int = 1):
+        self.cam = SimCamera(bench, realtime=realtime)
+        self.bench = bench
+        self.folder = Path(folder)
+        self.folder.mkdir(parents=True, exist_ok=True)
+        self.write_delay_s = write_delay_s
+        self.background = background
+        self.count = start
+        self.threads: list[threading.Thread] = []
+        self.__name__ = "sim-tethered"
+
+    def __call__(self, exposure: float, gain: float = 1.0) -> Path:
+        self.cam.set_exposure(exposure)
+        self.cam.set_gain(gain)
+        mosaic = self.cam.capture()
+        path = self.folder / f"IMG_{self.count:04d}.DNG"
+        self.count += 1
+        buf = io.BytesIO()
+        write_dng(buf, mosaic, self.bench.cfa_name, self.bench.black_tile.reshape(-1).tolist(),
+                  int(self.bench.white_level))
+        data = buf.getvalue()
+
+        def _write():
+            with open(path, "wb") as f:
+                f.write(data[: len(data) // 2])
+                f.flush()
+                if self.write_delay_s > 0:
+                    time.sleep(self.write_delay_s)
+                f.write(data[len(data) // 2:])
+
+        if self.background:
+            t = threading.Thread(target=_write, daemon=True)
+            t.start()
+            self.threads.append(t)
+        else:
+            _write()
+        return path
