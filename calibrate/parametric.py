@@ -1,0 +1,448 @@
+"""The parametric model of ψ: one mask pattern m(ξ, λ), the view shift γ and the stage offsets.
+
+    ψ_n(x, u, λ) = r(x) · CFA(x, λ) · [B_n(γ, o_n) m](x, u, λ)
+
+B is the light-throughput operator of :mod:`optics.modulation` — ``pinhole`` (Eq. 6: view u sees
+the mask translated by γ·u + o_n) or ``interpolated`` (Eqs. 7–19, no pinholes) — computed by
+:func:`optics.modulation.throughput_matrices`; the final ψ is rendered by
+:func:`optics.modulation.separable`. Nothing of the physics is re-implemented here: this module
+only applies those matrices (and their transposes) to fit the parameters. r(x) is the sensor's
+own response (PRNU × vignetting, :mod:`calibrate.response`), common to every view and shot.
+
+Fit (variable projection, all in closed form except the geometry):
+
+1. **Registration.** Every view of every shot is registered against the central view of shot 0
+   (:func:`calibrate.register.register_mosaic`, OpenCV phase correlation on the CFA sub-lattices,
+   refined by least squares); the shifts are fitted by ``s(n, u) = γ ⊙ (u − u_c) + o_n`` (robust
+   least squares) — the initial geometry.
+2. **Mask.** Given the geometry and r, m solves a linear least-squares problem (Jacobi-
+   preconditioned conjugate gradients on the normal equations, a faint ridge toward the mean
+   transmittance for mask pixels no view sees).
+3. **Response.** Given m, r(x) is a per-pixel ratio of sums (closed form), normalised to mean 1.
+4. **Geometry.** γ and every o_n are refined by Levenberg–Marquardt on the residual, with the
+   Jacobian by central differences of the throughput matrices. 2–4 repeat until the cost stalls.
+
+Residuals are measured on the good pixels' recorded colours only (the CFA's zeros carry no data).
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from optics import modulation as om
+
+
+@dataclass
+class ParametricModel:
+    kind: str                              # "pinhole" or "interpolated"
+    geometry: om.MaskGeometry              # explicit origin
+    mask: np.ndarray                       # [Hm, Wm, 3]
+    response: np.ndarray                   # r(x) [H, W], mean 1 over good pixels
+    residual_rms: float                    # relative RMS residual of the fit
+    registration: dict = field(default_factory=dict)
+    history: list = field(default_factory=list)
+
+    def to_json(self) -> dict:
+        return {"kind": self.kind, "geometry": self.geometry.to_json(), "mask_shape": list(self.mask.shape),
+                "fit_residual_rms": self.residual_rms, "registration": self.registration}
+
+
+class _Op:
+    """Applies the optics throughput matrices for one geometry to masks, in a compact data layout.
+
+    Data vectors hold, for every shot and view, the entries (pixel, colour) selected by ``sel``
+    (recorded colours of good pixels) — ``[N, U, V, K]``.
+    """
+
+    def __init__(self, views, shape, mask_shape, cfa: np.ndarray, good: np.ndarray, kind: str):
+        self.views = tuple(views)
+        self.shape = tuple(shape)
+        self.mask_shape = tuple(mask_shape)
+        self.kind = kind
+        H, W = shape
+        sel = (cfa > 0) & good[..., None]                      # [H, W, 3]
+        h, w, c = np.nonzero(sel)
+        self.pix = torch.as_tensor(h * W + w)                   # pixel of each entry
+        self.h, self.w, self.c = h, w, c
+        self.idx_whc = torch.as_tensor(w * (H * 3) + h * 3 + c)  # index in a [W, H, 3] image
+        self.cfa_val = torch.as_tensor(cfa[h, w, c], dtype=torch.float32)
+        self.K = len(h)
+        self.n_pix = H * W
+
+    def build(self, geometry: om.MaskGeometry, shots=None):
+        """Throughput matrices per shot (optionally only ``shots``): list of (By, Bx, ByT, BxT)."""
+        g = geometry
+        idx = range(g.n_shots) if shots is None else shots
+        out = {}
+        for n in idx:
+            gn = om.MaskGeometry(view_shift=g.view_shift, pitch=g.pitch, offsets=[g.offsets[n]], origin=g.origin)
+            (By, Bx), = om.throughput_matrices(self.views, self.shape, self.mask_shape, gn,
+                                               interpolated=(self.kind == "interpolated"))
+            out[n] = (By, Bx, [b.t().coalesce() for b in By], [b.t().coalesce() for b in Bx])
+        return out
+
+    @staticmethod
+    def squared(mats):
+        sq = lambda b: torch.sparse_coo_tensor(b.indices(), b.values() ** 2, b.shape, check_invariants=False).coalesce()
+        return {n: tuple([sq(b) for b in lst] for lst in m) for n, m in mats.items()}
+
+    def forward_shot(self, m: torch.Tensor, mats_n, scale: torch.Tensor | None) -> torch.Tensor:
+        """``[U, V, K]``: scale · CFA · (B m) at the selected entries for one shot."""
+        By, Bx, _, _ = mats_n
+        U, V = self.views
+        H, W = self.shape
+        Hm, Wm, L = m.shape
+        m2 = m.reshape(Hm, Wm * L)
+        out = torch.empty(U, V, self.K)
+        f = self.cfa_val if scale is None else self.cfa_val * scale
+        for u in range(U):
+            t = torch.sparse.mm(By[u], m2).reshape(H, Wm, L).permute(1, 0, 2).reshape(Wm, H * L)
+            for v in range(V):
+                z = torch.sparse.mm(Bx[v], t).reshape(-1)        # [W, H, 3] flattened
+                out[u, v] = z[self.idx_whc] * f
+        return out
+
+    def forward(self, m, mats, scale=None) -> torch.Tensor:
+        return torch.stack([self.forward_shot(m, mats[n], scale) for n in sorted(mats)])
+
+    def adjoint(self, res: torch.Tensor, mats, scale: torch.Tensor | None) -> torch.Tensor:
+        """Transpose of :meth:`forward`: ``[N, U, V, K] → [Hm, Wm, 3]``."""
+        U, V = self.views
+        H, W = self.shape
+        Hm, Wm = self.mask_shape
+        f = self.cfa_val if scale is None else self.cfa_val * scale
+        acc = torch.zeros(Hm, Wm * 3)
+        for n in sorted(mats):
+            _, _, ByT, BxT = mats[n]
+            for u in range(U):
+                t = torch.zeros(Wm, H * 3)
+                for v in range(V):
+                    z = torch.zeros(W * H * 3)
+                    z[self.idx_whc] = res[n, u, v] * f
+                    t += torch.sparse.mm(BxT[v], z.reshape(W, H * 3))
+                t = t.reshape(Wm, H, 3).permute(1, 0, 2).reshape(H, Wm * 3)
+                acc += torch.sparse.mm(ByT[u], t)
+        return acc.reshape(Hm, Wm, 3)
+
+    def render_full(self, m: torch.Tensor, mats, scale_img: np.ndarray, cfa: np.ndarray) -> np.ndarray:
+        """Dense ``[N, U, V, H, W, 3]`` (used for the uncertainty map: with squared matrices)."""
+        U, V = self.views
+        H, W = self.shape
+        Hm, Wm, L = m.shape
+        m2 = m.reshape(Hm, Wm * L)
+        out = np.zeros((len(mats), U, V, H, W, 3), np.float32)
+        for i, n in enumerate(sorted(mats)):
+            By, Bx, _, _ = mats[n]
+            for u in range(U):
+                t = torch.sparse.mm(By[u], m2).reshape(H, Wm, L).permute(1, 0, 2).reshape(Wm, H * L)
+                for v in range(V):
+                    z = torch.sparse.mm(Bx[v], t).reshape(W, H, L).permute(1, 0, 2).numpy()
+                    out[i, u, v] = z * cfa * scale_img[..., None]
+        return out
+
+
+def _compact(op: _Op, psi: np.ndarray) -> torch.Tensor:
+    """``[N, U, V, H, W, 3]`` → ``[N, U, V, K]`` at the selected entries."""
+    return torch.as_tensor(np.ascontiguousarray(psi[..., op.h, op.w, op.c]), dtype=torch.float32)
+
+
+# ---------------------------------------------------------------------------------------------
+# initial geometry by registration
+# ---------------------------------------------------------------------------------------------
+
+def register_views(psi: np.ndarray, cfa_tile: np.ndarray | None, good: np.ndarray) -> dict:
+    """Shift (sensor px) of every view of every shot relative to the central view of shot 0."""
+    from calibrate.register import register_mosaic
+
+    N, U, V, H, W, _ = psi.shape
+    mos = psi.sum(-1) * good
+    uc, vc = U // 2, V // 2
+    ref = mos[0, uc, vc]
+    shifts = np.zeros((N, U, V, 2))
+    ncc = np.zeros((N, U, V))
+    for n in range(N):
+        for u in range(U):
+            for v in range(V):
+                if n == 0 and u == uc and v == vc:
+                    ncc[n, u, v] = 1.0
+                    continue
+                s, q = register_mosaic(ref, mos[n, u, v], cfa_tile)
+                shifts[n, u, v] = s
+                ncc[n, u, v] = q
+    return {"shifts": shifts, "ncc": ncc}
+
+
+def fit_linear_geometry(shifts: np.ndarray, ncc: np.ndarray, min_ncc: float = 0.2) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Robust least squares of ``s(n, u, v) = γ ⊙ (u − u_c, v − v_c) + o_n``; returns (γ, o [N, 2], inliers)."""
+    N, U, V, _ = shifts.shape
+    uu = np.arange(U) - (U - 1) / 2
+    vv = np.arange(V) - (V - 1) / 2
+    ok = ncc > min_ncc
+    gamma = np.zeros(2)
+    offs = np.zeros((N, 2))
+    for it in range(4):
+        for a, coord in ((0, uu[None, :, None] * np.ones((N, U, V))), (1, vv[None, None, :] * np.ones((N, U, V)))):
+            rows, rhs = [], []
+            for n in range(N):
+                for u in range(U):
+                    for v in range(V):
+                        if ok[n, u, v]:
+                            row = np.zeros(1 + N)
+                            row[0] = coord[n, u, v]
+                            row[1 + n] = 1.0
+                            rows.append(row)
+                            rhs.append(shifts[n, u, v, a])
+            A = np.array(rows)
+            cols = A.any(0)
+            sol = np.zeros(1 + N)
+            sol[cols], *_ = np.linalg.lstsq(A[:, cols], np.array(rhs), rcond=None)
+            gamma[a] = sol[0]
+            offs[:, a] = sol[1:]
+        pred = gamma * np.stack(np.meshgrid(uu, vv, indexing="ij"), -1)[None] + offs[:, None, None, :]
+        err = np.abs(pred - shifts).max(-1)
+        new_ok = (ncc > min_ncc) & (err < max(0.75, 3 * np.median(err[ok]) if ok.any() else 0.75))
+        if (new_ok == ok).all():
+            break
+        ok = new_ok
+    return gamma, offs, ok
+
+
+# ---------------------------------------------------------------------------------------------
+# the fit
+# ---------------------------------------------------------------------------------------------
+
+class ParametricFitter:
+    def __init__(self, psi: np.ndarray, good: np.ndarray, cfa: np.ndarray, kind: str = "pinhole",
+                 weights: np.ndarray | None = None, log=None):
+        self.N, U, V, H, W, _ = psi.shape
+        self.views = (U, V)
+        self.shape = (H, W)
+        self.cfa = cfa.astype(np.float32)
+        self.good = good
+        self.kind = kind
+        self.psi = psi
+        self.log = log or (lambda *a: None)
+
+    def _setup(self, geometry: om.MaskGeometry, slack: int = 4):
+        U, V = self.views
+        H, W = self.shape
+        g0 = om.MaskGeometry(view_shift=tuple(abs(x) for x in geometry.view_shift), pitch=geometry.pitch,
+                             offsets=[tuple(abs(a) for a in o) for o in geometry.offsets])
+        margin = [g0.margin(self.views, a) + slack for a in (0, 1)]
+        origin = (float(margin[0]), float(margin[1]))
+        mshape = tuple(int(math.ceil(origin[a] + (H, W)[a] * geometry.pitch[a] + margin[a])) for a in (0, 1))
+        self.geometry = om.MaskGeometry(view_shift=tuple(geometry.view_shift), pitch=tuple(geometry.pitch),
+                                        offsets=[tuple(o) for o in geometry.offsets], origin=origin)
+        self.op = _Op(self.views, self.shape, mshape, self.cfa, self.good, self.kind)
+        self.D = _compact(self.op, self.psi)
+        self.r = torch.ones(self.op.n_pix)
+        self.mask_shape = mshape
+
+    # -- sub-problems ---------------------------------------------------------------------
+    def _scale(self):
+        return self.r[self.op.pix]
+
+    def solve_mask(self, mats, m0: torch.Tensor | None, iters: int = 25, tol: float = 1e-5) -> torch.Tensor:
+        op = self.op
+        sc = self._scale()
+        sq = _Op.squared(mats)
+        diag = op.adjoint(torch.ones_like(self.D), sq, sc ** 2)
+        alpha = 1e-4 * float(diag[diag > 0].median()) if (diag > 0).any() else 1e-6
+        mbar = torch.as_tensor([float(self.D[..., op.c == c].mean()) if (op.c == c).any() else 0.5
+                                for c in range(3)])
+        mbar = mbar.clamp_min(1e-12).expand(*self.mask_shape, 3)
+        Minv = 1.0 / (diag + alpha)
+        b = op.adjoint(self.D, mats, sc) + alpha * mbar
+        x = mbar.clone() if m0 is None else m0.clone()
+        Ax = lambda p: op.adjoint(op.forward(p, mats, sc), mats, sc) + alpha * p
+        r = b - Ax(x)
+        z = Minv * r
+        p = z.clone()
+        rz = float((r * z).sum())
+        bn = float((b * Minv * b).sum()) + 1e-300
+        for i in range(iters):
+            Ap = Ax(p)
+            a = rz / float((p * Ap).sum())
+            x = x + a * p
+            r = r - a * Ap
+            z = Minv * r
+            rz_new = float((r * z).sum())
+            if rz_new / bn < tol ** 2:
+                break
+            p = z + (rz_new / rz) * p
+            rz = rz_new
+        self._var_diag = diag + alpha
+        return x
+
+    def solve_response(self, m, mats):
+        op = self.op
+        Q = op.forward(m, mats, None)                          # [N, U, V, K] without r
+        num = torch.zeros(op.n_pix, dtype=torch.float64)
+        den = torch.zeros(op.n_pix, dtype=torch.float64)
+        num.index_add_(0, op.pix, (self.D * Q).sum((0, 1, 2)).double())
+        den.index_add_(0, op.pix, (Q * Q).sum((0, 1, 2)).double())
+        r = torch.where(den > 0, num / den.clamp_min(1e-300), torch.zeros_like(num))
+        good = torch.as_tensor(self.good.ravel())
+        mean = float(r[good].mean())
+        self.r = (r / mean).float()
+        return m * mean
+
+    def cost(self, m, mats) -> float:
+        res = self.D - self.op.forward(m, mats, self._scale())
+        return float((res.double() ** 2).sum())
+
+    def _params(self, g: om.MaskGeometry) -> np.ndarray:
+        return np.array(list(g.view_shift) + [c for o in g.offsets for c in o], float)
+
+    def _geom(self, p: np.ndarray) -> om.MaskGeometry:
+        return om.MaskGeometry(view_shift=(float(p[0]), float(p[1])), pitch=self.geometry.pitch,
+                               offsets=[(float(p[2 + 2 * n]), float(p[3 + 2 * n])) for n in range(self.N)],
+                               origin=self.geometry.origin)
+
+    def geometry_step(self, m, mats, lam: float, delta: float = 0.02):
+        op = self.op
+        sc = self._scale()
+        p = self._params(self.geometry)
+        F0 = op.forward(m, mats, sc)
+        res = (self.D - F0).double()
+        P = len(p)
+        cols = []
+        for j in range(P):
+            shots = None if j < 2 else [(j - 2) // 2]
+            Fs = []
+            for sgn in (1, -1):
+                q = p.copy()
+                q[j] += sgn * delta
+                mt = op.build(self._geom(q), shots)
+                Fs.append(torch.stack([op.forward_shot(m, mt[n], sc) for n in sorted(mt)]))
+            d = ((Fs[0] - Fs[1]) / (2 * delta)).double()
+            if shots is not None:
+                full = torch.zeros_like(res)
+                full[shots[0]] = d[0]
+                d = full
+            cols.append(d.reshape(-1))
+        Jm = torch.stack(cols, 1)                               # [M, P]
+        JtJ = (Jm.T @ Jm).numpy()
+        Jtr = (Jm.T @ res.reshape(-1)).numpy()
+        c0 = float((res ** 2).sum())
+        for _ in range(5):
+            A = JtJ + lam * np.diag(np.diag(JtJ) + 1e-12)
+            step = np.clip(np.linalg.solve(A, Jtr), -0.5, 0.5)
+            mt = op.build(self._geom(p + step))
+            c1 = self.cost(m, mt)
+            if c1 < c0:
+                break
+            lam *= 4
+        else:
+            return mats, lam, c0, np.zeros_like(p), m
+        # The mask was fitted to the old geometry, which damps the step: extrapolate along it,
+        # scoring each candidate with the mask re-solved (the variable-projection cost).
+        best = None
+        for a in (1.0, 2.0, 4.0):
+            if a > 1 and np.abs(a * step).max() > 1.0:
+                break
+            g = self._geom(p + a * step)
+            mt = op.build(g)
+            ma = self.solve_mask(mt, m, iters=6)
+            ca = self.cost(ma, mt)
+            if best is None or ca < best[0]:
+                best = (ca, a, g, mt, ma)
+            else:
+                break
+        ca, a, g, mt, ma = best
+        self.geometry = g
+        return mt, max(lam / 3, 1e-6), ca, a * step, ma
+
+    # -- driver ---------------------------------------------------------------------------
+    def fit(self, init: om.MaskGeometry, outer: int = 6, registration: dict | None = None,
+            mask0: np.ndarray | None = None, response0: np.ndarray | None = None) -> ParametricModel:
+        t0 = time.time()
+        self._setup(init)
+        if response0 is not None:
+            self.r = torch.as_tensor(response0.ravel(), dtype=torch.float32)
+        mats = self.op.build(self.geometry)
+        m = None
+        if mask0 is not None and tuple(mask0.shape[:2]) == tuple(self.mask_shape):
+            m = torch.as_tensor(mask0, dtype=torch.float32)
+        m = self.solve_mask(mats, m, iters=40 if m is None else 15)
+        m = self.solve_response(m, mats)
+        lam = 1e-3
+        hist = []
+        D2 = float((self.D.double() ** 2).sum())
+        c = self.cost(m, mats)
+        hist.append(c)
+        for it in range(outer):
+            mats, lam, c_geo, step, m = self.geometry_step(m, mats, lam)
+            m = self.solve_mask(mats, m, iters=15)
+            m = self.solve_response(m, mats)
+            c_new = self.cost(m, mats)
+            self.log(f"  {self.kind} fit {it}: rel residual {math.sqrt(c_new / D2):.4%}, "
+                     f"view shift {tuple(round(x, 3) for x in self.geometry.view_shift)}, step {np.abs(step).max():.3g}")
+            hist.append(c_new)
+            if c - c_new < 1e-4 * c and np.abs(step).max() < 2e-3:
+                c = c_new
+                break
+            c = c_new
+        self.mats = mats
+        self.m = m
+        return ParametricModel(kind=self.kind, geometry=self.geometry, mask=m.numpy(),
+                               response=self.r.numpy().reshape(self.shape), residual_rms=math.sqrt(c / D2),
+                               registration=registration or {}, history=[math.sqrt(h / D2) for h in hist])
+
+    def std(self) -> np.ndarray:
+        """Per-element standard deviation of the fitted ψ, from the residual and the normal equations' diagonal."""
+        res = self.D - self.op.forward(self.m, self.mats, self._scale())
+        s2 = float((res.double() ** 2).mean())
+        var_m = s2 / self._var_diag
+        sq = _Op.squared(self.mats)
+        var = self.op.render_full(var_m, sq, (self.r ** 2).numpy().reshape(self.shape), self.cfa ** 2)
+        return np.sqrt(var)
+
+
+def render(model: ParametricModel, views, cfa: np.ndarray) -> np.ndarray:
+    """ψ ``[N, U, V, H, W, 3]`` of a fitted model, rendered by :func:`optics.modulation.separable`."""
+    psi = om.separable(torch.as_tensor(model.mask, dtype=torch.float32), tuple(views),
+                       torch.as_tensor(cfa, dtype=torch.float32), model.geometry,
+                       interpolated=(model.kind == "interpolated"))
+    return (psi * torch.as_tensor(model.response, dtype=torch.float32)[..., None]).numpy()
+
+
+def initial_geometry(psi: np.ndarray, good: np.ndarray, cfa_tile: np.ndarray | None, pitch=(1.0, 1.0)):
+    reg = register_views(psi, cfa_tile, good)
+    gamma, offs, ok = fit_linear_geometry(reg["shifts"], reg["ncc"])
+    # view u sees the mask at ξ = origin + x + γ·u + o_n: its image is the texture moved by −(γ·u + o_n)
+    gamma, offs = -gamma, -offs
+    geom = om.MaskGeometry(view_shift=(float(gamma[0]), float(gamma[1])), pitch=tuple(pitch),
+                           offsets=[(float(o[0]), float(o[1])) for o in offs])
+    info = {"view_shift": gamma.round(4).tolist(), "offsets": offs.round(4).tolist(),
+            "views_registered": int(ok.sum()), "views_total": int(ok.size),
+            "shifts": reg["shifts"].round(4).tolist(), "ncc": reg["ncc"].round(4).tolist()}
+    return geom, info
+
+
+def fit(psi: np.ndarray, good: np.ndarray, cfa: np.ndarray, kinds=("pinhole", "interpolated"),
+        init: om.MaskGeometry | None = None, reg_info: dict | None = None, outer: int = 6,
+        log=None, warm: ParametricModel | None = None) -> tuple[ParametricModel, dict[str, float], ParametricFitter]:
+    """Fit every kind in ``kinds`` to the absolute per-pixel ψ estimate; the best one by residual wins."""
+    log = log or (lambda *a: None)
+    tile = cfa[:2, :2] if not (cfa > 0).all() else None
+    if init is None:
+        init, reg_info = initial_geometry(psi, good, tile)
+        log(f"  registration: view shift {init.view_shift}, offsets {init.offsets}")
+    best, scores, best_f = None, {}, None
+    for kind in kinds:
+        f = ParametricFitter(psi, good, cfa, kind=kind, log=log)
+        if warm is not None and warm.kind == kind:
+            g = om.MaskGeometry(view_shift=warm.geometry.view_shift, pitch=warm.geometry.pitch,
+                                offsets=warm.geometry.offsets)
+            mdl = f.fit(g, outer=outer, registration=reg_info, response0=warm.response)
+        else:
+            mdl = f.fit(init, outer=outer, registration=reg_info)
+        scores[kind] = mdl.residual_rms
+        if best is None or mdl.residual_rms < best.residual_rms:
+            best, best_f = mdl, f
+    return best, scores, best_f
