@@ -275,13 +275,13 @@ class ZaberStage:
         """
         try:
             r = self._exchange(axis, command)
-        except StageError as e:
+        except (StageError, DeviceTimeout) as e:
             if not retry or isinstance(e, (StageRejected, StageFault)):
                 raise
             try:
                 self.reconnect()
-            except StageError as e2:
-                raise StageError(f"{e}; reconnecting failed: {e2}") from None
+            except (StageError, DeviceTimeout) as e2:
+                raise type(e)(f"{e}; reconnecting failed: {e2}") from None
             r = self._exchange(axis, command)
         if r.rejected:
             reason = r.data.split()[0] if r.data else ""

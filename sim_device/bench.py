@@ -17,9 +17,10 @@ Sensor model and units (DN = digital numbers of the raw mosaic):
 
 * expected normalised signal ``I(x) = t · Σ_{u,v,c} ψ_eff(x,u,v,c) · L(x,u,v,c) + t · dark_rate(x)``
   with t the exposure (s) and ``ψ_eff = ψ · vignetting · PRNU`` (0 at dead pixels);
-* one frame: ``DN = black + round(exact(I, SensorNoise(gain=g)) · g · B)`` with ``B = 2^bits − 1``, so the
-  expected ``(DN − black) / (white − black) = g · I`` and ``white = black + B`` (a 14-bit ADC range above
-  the black pedestal, stored in a 16-bit container);
+* one frame: ``DN = min(white, black + round(exact(I, SensorNoise(gain=g)) · g · B))`` with ``B = 2^bits − 1``,
+  so the expected ``(DN − black) / (white − black) ≈ g · I`` and ``white = round(black) + B`` (a 14-bit ADC
+  range above the black pedestal, stored in a 16-bit container). Eq. 36 clips electrons at 0, so a dark
+  frame sits ≈ 0.4·σ_rd e⁻ (≈ 13 DN) above black: subtract dark frames, not the black level;
 * dead pixels read ``black``; hot pixels have a large dark current (removed by dark frames).
 
 Light state: with the calibration light off the sensor sees the scene ``lf`` (radiance in
@@ -147,7 +148,7 @@ class Bench:
         self.black_tile = tile
         self.black_map = np.tile(tile, (-(-H // 2), -(-W // 2)))[:H, :W]
         self.black_level = float(tile.mean())
-        self.white_level = self.black_level + self.sensor.levels
+        self.white_level = float(round(self.black_level) + self.sensor.levels)   # integer DN (saturation)
         # calibration light: per-LED, per-colour gains (unknown to calibration) and drive state
         self.led_gain = rng.uniform(1 - led_gain_spread, 1 + led_gain_spread, (U, V, 3)).astype(np.float32)
         self.led_drive = np.zeros((U, V, 3), np.float32)     # 0..255 per LED and colour
@@ -163,6 +164,10 @@ class Bench:
         self.frames_exposed = 0
         self.exposed_while_moving = 0
         self.last_exposure: dict = {}
+
+    def reseed_noise(self, k: int) -> None:
+        """Draw a fresh noise stream (a resumed session must not repeat the first run's noise)."""
+        self._noise_gen = torch.Generator().manual_seed(self.seed + 1 + 1000 * k)
 
     # -- geometry ------------------------------------------------------------------------
     def steps_to_px(self, steps) -> tuple[float, float]:
@@ -268,7 +273,7 @@ class Bench:
         out = noise.exact(I, sn, self._noise_gen)                       # dn / (g·B), float64
         dn = torch.round(out * gain * sn.levels).numpy()
         dn[self.dead] = 0
-        return np.clip(self.black_map + dn, 0, 65535).astype(np.uint16)
+        return np.clip(self.black_map + dn, 0, self.white_level).astype(np.uint16)
 
     # -- truth ---------------------------------------------------------------------------
     def truth_calibration(self, offsets_px: list[tuple[float, float]], stage_positions: list | None = None):

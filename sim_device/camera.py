@@ -152,11 +152,14 @@ def write_dng(path: str | Path | io.BytesIO, mosaic: np.ndarray, cfa: str = "RGG
 
     ``mosaic`` uint16 [H, W]; ``cfa`` the 2×2 phase of pixel (0, 0); ``black_per_cfa`` the black
     level of the four tile positions (row-major, DNG BlackLevelRepeatDim 2×2); ``white`` WhiteLevel.
+    LibRaw rejects images under 22×22 pixels as "not RAW", so smaller mosaics raise ``ValueError``.
     """
     import tifffile
 
     if mosaic.dtype != np.uint16 or mosaic.ndim != 2:
         raise ValueError(f"a DNG mosaic must be uint16 [H, W], got {mosaic.dtype} {list(mosaic.shape)}")
+    if min(mosaic.shape) < 22:
+        raise ValueError(f"LibRaw (rawpy) refuses images smaller than 22x22 pixels; got {list(mosaic.shape)}")
     pattern = tuple(CFA_CODES[c] for c in cfa.upper())
     identity = tuple(v for x in (1, 0, 0, 0, 1, 0, 0, 0, 1) for v in (x, 1))
     tags = [

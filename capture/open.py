@@ -1,0 +1,59 @@
+"""Open real devices from command-line specs (no simulator here: see ``lfcam.cmd_capture`` for ``sim``).
+
+* camera: ``opencv:INDEX`` or ``tethered:FOLDER``;
+* stage: ``serial:PORT`` (Zaber ASCII);
+* light: ``hid`` or ``hid:VID:PID`` (hex), or ``none``.
+"""
+from __future__ import annotations
+
+from capture.devices import DeviceError, NoLight
+
+
+def open_camera(spec: str, *, cfa: str = "RGGB", black_level: float = 0.0, white_level: float | None = None,
+                bits: int | None = None, exposure: float = 0.05, gain: float | None = None, trigger: str | None = None):
+    kind, _, arg = spec.partition(":")
+    if kind == "opencv":
+        from capture.opencv_camera import OpenCVCamera
+        try:
+            index: int | str = int(arg or 0)
+        except ValueError:
+            index = arg
+        return OpenCVCamera(index, cfa=cfa, black_level=black_level, white_level=white_level, bits=bits,
+                            exposure=exposure, gain=gain)
+    if kind == "tethered":
+        from capture.tethered import TetheredRawCamera
+        if not arg:
+            raise DeviceError("--camera tethered:FOLDER needs the folder the camera writes its RAW files to")
+        return TetheredRawCamera(arg, trigger=trigger, exposure=exposure, gain=gain or 1.0)
+    raise DeviceError(f"unknown camera {spec!r}: expected sim, opencv:INDEX or tethered:FOLDER")
+
+
+def open_stage(spec: str, *, resolution_um: float = 0.047625, settle_s: float = 0.05, device: int = 1,
+               axes: tuple[int, int] = (1, 2), anti_backlash_um: float = 5.0):
+    kind, _, arg = spec.partition(":")
+    if kind != "serial" or not arg:
+        raise DeviceError(f"unknown stage {spec!r}: expected sim or serial:PORT (e.g. serial:/dev/ttyUSB0)")
+    from capture.zaber import ZaberStage
+    return ZaberStage(arg, device=device, axes=axes, resolution_um=resolution_um, settle_s=settle_s,
+                      anti_backlash_um=anti_backlash_um)
+
+
+def parse_hid_spec(spec: str) -> tuple[int, int]:
+    from capture.hid_light import PRODUCT_ID, VENDOR_ID
+    parts = spec.split(":")
+    if parts[0] != "hid" or len(parts) not in (1, 3):
+        raise DeviceError(f"unknown light {spec!r}: expected sim, none, hid or hid:VID:PID (hex)")
+    if len(parts) == 1:
+        return VENDOR_ID, PRODUCT_ID
+    try:
+        return int(parts[1], 16), int(parts[2], 16)
+    except ValueError:
+        raise DeviceError(f"bad light {spec!r}: VID and PID are hexadecimal, e.g. hid:27b8:01ed") from None
+
+
+def open_light(spec: str, views: tuple[int, int] = (5, 5)):
+    if spec == "none":
+        return NoLight(views)
+    vid, pid = parse_hid_spec(spec)
+    from capture.hid_light import HidLight
+    return HidLight(vid, pid, views=views)

@@ -1,0 +1,204 @@
+"""Capture a session: drive the camera, the mask stage and the calibration light through a plan.
+
+Plans:
+  shots        dark frames (lens covered), then N mask positions x --frames-per-shot scene shots
+  calibration  dark frames, then per mask position: flat fields (the panel) and point-source shots
+               for every view x colour, each --repeats times
+
+Devices (the simulated bench needs all three simulated; its camera can be read through the real
+OpenCV or tethered-RAW drivers with sim:opencv / sim:tethered):
+  --camera sim | sim:opencv | sim:tethered | opencv:INDEX | tethered:FOLDER
+  --stage  sim | serial:PORT            (Zaber ASCII, 115200 8N1)
+  --light  sim | hid | hid:VID:PID | none   (blink(1)-style HID, default 27b8:01ed)
+
+Stage positions are micrometres "ROW,COL" (--positions 500,500 530,530); the mask offset is
+(position - --mask-zero-um) / --mask-pitch-um mask pixels, recorded in the manifest.
+
+Examples:
+  lfcam capture --camera sim --stage sim --light sim --plan shots --shots 3 --out s1
+  lfcam capture --camera sim --stage sim --light sim --plan calibration --shots 3 --out cal1 --truth cal1/truth
+  lfcam capture --camera tethered:/data/tether --stage serial:/dev/ttyUSB0 --light none --plan shots --out s2
+  lfcam capture ... --out s1 --resume     (continue an interrupted session)
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from lfcam.errors import UserError
+
+NAME = "capture"
+HELP = "capture a session (shots or calibration plan) from real or simulated devices"
+
+
+def _pair(text: str, what: str, sep: str = ",") -> tuple[float, float]:
+    try:
+        a, b = text.split(sep)
+        return float(a), float(b)
+    except ValueError:
+        raise UserError(f"bad {what} {text!r}: expected two numbers like 500{sep}500") from None
+
+
+def _size(text: str) -> tuple[int, int]:
+    try:
+        h, w = text.lower().split("x")
+        return int(h), int(w)
+    except ValueError:
+        raise UserError(f"bad size {text!r}: expected HxW, e.g. 120x160") from None
+
+
+def configure(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--camera", default="sim", help="sim | sim:opencv | sim:tethered | opencv:INDEX | tethered:FOLDER")
+    p.add_argument("--stage", default="sim", help="sim | serial:PORT")
+    p.add_argument("--light", default="sim", help="sim | hid | hid:VID:PID | none")
+    p.add_argument("--plan", choices=("shots", "calibration"), default="shots")
+    p.add_argument("--shots", type=int, default=None, help="number of mask positions N (default 1, or len(--positions))")
+    p.add_argument("--positions", nargs="+", metavar="ROW,COL", help="stage positions in µm, one per shot")
+    p.add_argument("--frames-per-shot", type=int, default=1, metavar="K", help="frames taken at each position (shots plan)")
+    p.add_argument("--repeats", type=int, default=2, help="repeats of each flat / point frame (calibration plan)")
+    p.add_argument("--darks", type=int, default=None, help="dark frames per exposure (default 2 shots, 4 calibration)")
+    p.add_argument("--exposure", type=float, default=None,
+                   help="exposure in s (shots: default 0.05; calibration: of the point shots, default 0.2)")
+    p.add_argument("--flat-exposure", type=float, default=None, help="flat-field exposure in s (default exposure*2/(U*V))")
+    p.add_argument("--gain", type=float, default=1.0, help="camera gain")
+    p.add_argument("--views", default="5x5", help="UxV views of the calibration light (default 5x5)")
+    p.add_argument("--out", required=True, help="session directory to write")
+    p.add_argument("--resume", action="store_true", help="continue an interrupted session (keeps good frames)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    g = p.add_argument_group("stage geometry")
+    g.add_argument("--mask-pitch-um", type=float, default=10.0, help="stage travel per mask pixel (µm)")
+    g.add_argument("--mask-zero-um", default="500,500", help="stage position ROW,COL (µm) of mask offset 0")
+    g.add_argument("--stage-resolution-um", type=float, default=0.047625, help="µm per microstep (real stage)")
+    g.add_argument("--settle", type=float, default=None, help="settle time after each move, s (default 0.05)")
+    g = p.add_argument_group("real cameras")
+    g.add_argument("--cfa", default="RGGB", help="CFA phase of an OpenCV camera's mosaic")
+    g.add_argument("--black", type=float, default=0.0, help="black level (DN) of an OpenCV camera")
+    g.add_argument("--white", type=float, default=None, help="white level (DN) of an OpenCV camera")
+    g.add_argument("--trigger", default=None,
+                   help="tethered: shell command that fires the camera ({exposure} and {gain} are substituted)")
+    g = p.add_argument_group("simulated bench")
+    g.add_argument("--truth", metavar="DIR", help="write the truth: calibration.npz (true psi), lightfield.npz, "
+                                                  "sensor_defects.npz, mask.npz, light.json (LED gains)")
+    g.add_argument("--seed", type=int, default=0)
+    g.add_argument("--scene", default=None, help="scene light field (default dead-leaves:SEED:HxW)")
+    g.add_argument("--size", default="120x160", help="sensor HxW of the simulated camera")
+    g.add_argument("--model", choices=("interpolated", "pinhole"), default="interpolated", help="mask model of the bench")
+    g.add_argument("--realtime", action="store_true", help="physical timings (moves, settle, exposures take their time)")
+
+
+def _sim_config(a, manifest: dict | None) -> dict:
+    if manifest is not None and "sim" in manifest.get("devices", {}):
+        return manifest["devices"]["sim"]
+    U, V = (int(x) for x in _size(a.views))
+    H, W = _size(a.size)
+    return {"seed": a.seed, "shape": [H, W], "views": [U, V], "scene": a.scene, "model": a.model, "cfa": a.cfa,
+            "mask_pitch_um": a.mask_pitch_um, "mask_zero_um": list(_pair(a.mask_zero_um, "--mask-zero-um"))}
+
+
+def _build_plan(a, mapping, views, manifest):
+    from capture.plans import calibration_plan, default_positions_um, plan_from_json, shots_plan
+
+    if manifest is not None:
+        return plan_from_json(manifest["plan"])
+    if a.positions:
+        positions = [_pair(p, "--positions value") for p in a.positions]
+        if a.shots is not None and a.shots != len(positions):
+            raise UserError(f"--shots {a.shots} but {len(positions)} --positions given")
+    else:
+        n = 1 if a.shots is None else a.shots
+        if n < 1:
+            raise UserError(f"--shots must be >= 1, got {n}")
+        positions = default_positions_um(n, mapping)
+    try:
+        if a.plan == "shots":
+            return shots_plan(positions, a.exposure or 0.05, a.frames_per_shot, 2 if a.darks is None else a.darks)
+        return calibration_plan(positions, views, a.exposure or 0.2, a.flat_exposure, a.repeats,
+                                4 if a.darks is None else a.darks)
+    except ValueError as e:
+        raise UserError(str(e)) from None
+
+
+def run(a: argparse.Namespace) -> int:
+    from capture.acquire import AcquireStats, acquire, verify_session
+    from capture.plans import StageMapping
+    from lfio.session import Session, SessionError
+
+    out = Path(a.out)
+    manifest = None
+    if a.resume:
+        if not (out / "session.json").is_file():
+            raise UserError(f"{out}: nothing to resume (no session.json); drop --resume to start a new session")
+        manifest = Session.open(out).manifest
+    elif (out / "session.json").exists():
+        raise UserError(f"{out}: a session already exists here (use --resume to continue it, or another --out)")
+    sims = [a.camera.startswith("sim"), a.stage == "sim", a.light == "sim"]
+    if any(sims) and not all(s or (i == 2 and a.light == "none") for i, s in enumerate(sims)):
+        raise UserError("the simulated bench needs --camera sim*, --stage sim and --light sim (or none) together")
+    if a.truth and not sims[0]:
+        raise UserError("--truth is only available on the simulated bench (--camera sim)")
+    U, V = _size(a.views)
+    stats = AcquireStats()
+    rig = None
+    try:
+        if sims[0]:
+            from sim_device.bench import Bench
+            from sim_device.rig import SimRig
+
+            cfg = _sim_config(a, manifest)
+            try:
+                bench = Bench(scene=cfg.get("scene"), shape=tuple(cfg["shape"]), views=tuple(cfg["views"]),
+                              cfa=cfg.get("cfa", "RGGB"), model=cfg.get("model", "interpolated"), seed=cfg["seed"],
+                              mask_pitch_um=cfg["mask_pitch_um"], mask_zero_um=tuple(cfg["mask_zero_um"]))
+            except ValueError as e:
+                raise UserError(f"simulated bench: {e}") from None
+            if manifest is not None:
+                bench.reseed_noise(len(manifest.get("resumed", [])) + 1)
+            rig = SimRig(bench, camera=a.camera, realtime=a.realtime, settle_s=a.settle)
+            camera, stage, mapping, cover = rig.camera, rig.stage, rig.mapping, rig.cover
+            if a.light == "none":
+                from capture.devices import NoLight
+                light = NoLight(bench.views)
+            else:
+                light = rig.light
+            views = bench.views
+            extra = {"sim": cfg}
+            mask_id, seed = bench.mask_id, bench.seed
+            on_frame = rig.on_frame
+        else:
+            from capture.acquire import Cover
+            from capture.open import open_camera, open_light, open_stage
+
+            camera = open_camera(a.camera, cfa=a.cfa, black_level=a.black, white_level=a.white,
+                                 exposure=a.exposure or 0.05, gain=a.gain, trigger=a.trigger)
+            stage = open_stage(a.stage, resolution_um=a.stage_resolution_um,
+                               settle_s=0.05 if a.settle is None else a.settle)
+            light = open_light(a.light, (U, V))
+            res = stage.resolution_um
+            mapping = StageMapping(resolution_um=(res[0], res[1]), mask_pitch_um=a.mask_pitch_um,
+                                   zero_um=_pair(a.mask_zero_um, "--mask-zero-um"))
+            cover = Cover()
+            views, extra, mask_id, seed, on_frame = (U, V), {}, "", None, None
+        if manifest is not None:
+            from capture.plans import StageMapping as SM
+            mapping = SM.from_json(manifest.get("stage_to_mask", mapping.to_json()))
+        plan = _build_plan(a, mapping, views, manifest)
+        if a.plan == "calibration" and manifest is None and a.light == "none":
+            raise UserError("the calibration plan needs a light source (--light sim or hid)")
+        camera.set_gain(a.gain)
+        session = acquire(out, plan, camera, stage, light, mapping, resume=a.resume, progress=not a.no_progress,
+                          cover=cover, mask_id=mask_id, seed=seed, devices_extra=extra, on_frame=on_frame, stats=stats)
+        if rig is not None and a.truth:
+            rig.export_truth(a.truth, session)
+    finally:
+        if rig is not None:
+            rig.close()
+    problems = verify_session(out)
+    kept = f", {stats.frames_kept} kept from before" if stats.frames_kept else ""
+    print(f"session {out}: {plan.kind} plan, {plan.n_frames} frames ({stats.frames_taken} taken{kept}), "
+          f"N = {len(plan.positions_um)} positions; {'verified OK' if not problems else 'PROBLEMS:'}")
+    for p in problems:
+        print(f"  {p}", file=sys.stderr)
+    if a.truth:
+        print(f"truth written to {a.truth}/ (calibration.npz, lightfield.npz, sensor_defects.npz, mask.npz, light.json)")
+    return 0 if not problems else 1

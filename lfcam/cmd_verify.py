@@ -1,0 +1,31 @@
+"""Verify a session: every listed frame exists and matches its sha256, no stray files, the plan's
+frames are all there and the capture finished. Exit code 0 when good, 1 when problems are found."""
+from __future__ import annotations
+
+import argparse
+import sys
+
+NAME = "verify"
+HELP = "check a session's completeness and frame checksums"
+
+
+def configure(p: argparse.ArgumentParser) -> None:
+    p.add_argument("session", help="session directory")
+
+
+def run(a: argparse.Namespace) -> int:
+    from capture.acquire import verify_session
+    from lfio.session import Session
+
+    problems = verify_session(a.session)
+    s = Session.open(a.session)
+    frames = s.frames
+    roles = {r: len(s.by_role(r)) for r in ("shot", "dark", "flat", "point") if s.by_role(r)}
+    desc = ", ".join(f"{n} {r}" for r, n in roles.items())
+    if problems:
+        print(f"{a.session}: {len(problems)} problem(s) in {len(frames)} frames:", file=sys.stderr)
+        for p in problems:
+            print(f"  {p}", file=sys.stderr)
+        return 1
+    print(f"{a.session}: OK — {len(frames)} frames ({desc}), checksums good, complete")
+    return 0

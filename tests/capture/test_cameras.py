@@ -1,0 +1,106 @@
+"""OpenCV and tethered-RAW drivers on the simulated camera; the rawpy path on real DNG files."""
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from capture.devices import CameraError, DeviceTimeout
+from capture.opencv_camera import OpenCVCamera
+from capture.tethered import TetheredRawCamera, read_raw
+from sim_device.bench import Bench, SensorModel
+from sim_device.camera import SimTetheredShooter, SimVideoCapture, write_dng
+
+
+@pytest.fixture(scope="module")
+def bench():
+    return Bench(shape=(24, 32), views=(3, 3), seed=2, sensor=SensorModel(black_level=(512, 510, 514, 511)))
+
+
+def test_opencv_driver_gets_the_raw_mosaic(bench):
+    cap = SimVideoCapture(bench)
+    cam = OpenCVCamera(0, cfa="RGGB", black_level=512, white_level=bench.white_level, bits=14, exposure=0.02,
+                       capture_factory=lambda i: cap)
+    import cv2
+    assert cap.get(cv2.CAP_PROP_CONVERT_RGB) == 0                   # the driver asked for raw
+    assert cam.exposure == pytest.approx(0.02) and cap.cam.exposure == pytest.approx(0.02)
+    f = cam.capture()
+    assert f.dtype == np.uint16 and f.shape == (24, 32) and cam.shape == (24, 32)
+    bench.covered = True
+    dark = cam.capture_average(4)
+    bench.covered = False
+    # Eq. 36 clips electrons at 0, so a dark frame sits a little above black (σ_rd·0.4 e⁻ ≈ 13 DN)
+    med = np.median(dark - bench.black_map)
+    assert 5 < med < 25
+
+
+def test_opencv_refuses_demosaiced_only_camera(bench):
+    with pytest.raises(CameraError, match="demosaiced"):
+        OpenCVCamera(0, capture_factory=lambda i: SimVideoCapture(bench, raw=False))
+
+
+def test_opencv_raw_buffer_is_reshaped(bench):
+    class Buffer(SimVideoCapture):
+        def read(self):
+            ok, f = super().read()
+            return ok, f.reshape(1, -1).view(np.uint8)               # undecoded 16-bit buffer
+
+    cam = OpenCVCamera(0, capture_factory=lambda i: Buffer(bench))
+    assert cam.capture().shape == (24, 32)
+
+
+def test_dng_round_trip_with_per_colour_black(tmp_path):
+    rng = np.random.default_rng(0)
+    with pytest.raises(ValueError, match="22x22"):
+        write_dng(tmp_path / "tiny.dng", np.zeros((12, 18), np.uint16))
+    for cfa in ("RGGB", "GRBG", "GBRG", "BGGR"):
+        mosaic = rng.integers(0, 16895, (22, 30)).astype(np.uint16)
+        p = tmp_path / f"{cfa}.dng"
+        write_dng(p, mosaic, cfa, (512, 510, 514, 511), 16895)
+        f = read_raw(p)
+        assert np.array_equal(f.mosaic, mosaic), cfa               # bit-exact
+        assert f.cfa == cfa and f.white == 16895
+        # black per colour index, mapped back to the tile positions
+        assert [f.black_per_colour[c] for c in f.colors[:2, :2].reshape(-1)] == [512, 510, 514, 511]
+        assert np.allclose(f.black_map[:2, :2], [[512, 510], [514, 511]])
+        norm = f.normalise()
+        expect = (mosaic - f.black_map) / (16895 - f.black_map)
+        assert np.allclose(norm, expect, atol=1e-6)
+
+
+def test_tethered_waits_for_a_complete_new_file(bench, tmp_path):
+    shooter = SimTetheredShooter(bench, tmp_path, write_delay_s=0.15, background=True)
+    (tmp_path / "notes.txt").write_text("not a raw file")
+    cam = TetheredRawCamera(tmp_path, trigger=shooter, exposure=0.03, timeout_s=5, stable_s=0.02)
+    t0 = time.monotonic()
+    f = cam.capture()
+    assert time.monotonic() - t0 >= 0.15                            # did not read the half-written file
+    assert f.shape == (24, 32) and f.dtype == np.uint16
+    assert cam.cfa == "RGGB" and cam.white_level == bench.white_level
+    assert cam.black_level == pytest.approx(bench.black_level)
+    assert cam.info()["black_level_per_cfa"] == [512, 510, 514, 511]
+    assert shooter.cam.exposure == pytest.approx(0.03)              # the trigger got the exposure
+    f2 = cam.capture()
+    assert cam.files_read == 2 and not np.array_equal(f, f2)        # a new file each time
+
+
+def test_tethered_frame_equals_what_the_bench_rendered(bench, tmp_path):
+    """The mosaic the driver reads is bit-exactly what the simulated camera exposed."""
+    got = {}
+
+    class Spy(SimTetheredShooter):
+        def __call__(self, exposure, gain=1.0):
+            orig = self.cam.capture
+            self.cam.capture = lambda: got.setdefault("m", orig())
+            return super().__call__(exposure, gain)
+
+    cam = TetheredRawCamera(tmp_path, trigger=Spy(bench, tmp_path), stable_s=0.0)
+    assert np.array_equal(cam.capture(), got["m"])
+
+
+def test_tethered_timeout(tmp_path):
+    cam = TetheredRawCamera(tmp_path, trigger=lambda e, g: None, timeout_s=0.2)
+    with pytest.raises(DeviceTimeout, match="no complete new RAW file"):
+        cam.capture()
+    with pytest.raises(CameraError, match="not a folder"):
+        TetheredRawCamera(tmp_path / "missing")
