@@ -131,8 +131,8 @@ def check_session(cal: Calibration, session: Session, cal_path: str = "calibrati
         if too_far:
             diff = f"{d_px:.2f} mask px" if d_px is not None else f"{d_um:.2f} µm"
             raise CalibrationError(
-                f"{session.root}/{r.file}: shot {n} was taken at stage position {[round(x, 3) for x in p]} µm but "
-                f"{cal_path} was calibrated at {[round(x, 3) for x in c]} µm ({diff} apart): recalibrate at "
+                f"{session.root}/{r.file}: shot {n} was taken at stage position {[round(float(x), 3) for x in p]} µm but "
+                f"{cal_path} was calibrated at {[round(float(x), 3) for x in c]} µm ({diff} apart): recalibrate at "
                 f"the shots' positions")
         if d_px is not None and d_px > 0.05:
             report["messages"].append(f"shot {n}: the stage came back {d_px:.3f} mask px away from the calibrated "

@@ -138,6 +138,8 @@ def flat_field(cs: CalibrationSession, dark: DarkModel, bad: np.ndarray, dead_fr
     cfa = _colour_index(cs.cfa, cs.shape)
     per, std = np.zeros((N, H, W)), np.zeros((N, H, W))
     sat_any = np.zeros((H, W), bool)
+    excess = []
+    noise_dn = float(np.median(dark.temporal_std)) if dark.temporal_std is not None else 1.0
     for n in range(N):
         frames = []
         for r in cs.flat_by_shot[n]:
@@ -151,12 +153,13 @@ def flat_field(cs: CalibrationSession, dark: DarkModel, bad: np.ndarray, dead_fr
                 raise SessionError(f"{cs.root}/{r.file}: {100 * frac:.1f}% of the pixels are saturated in this flat "
                                    f"field (DN >= white level {cs.white:g}); lower the flat exposure or panel level")
             sat_any |= sat
+            excess.append(float(np.median((dn - dark.at(float(r.exposure)))[~bad])))
             frames.append(normalise(cs, dn, r, dark, level))
         f = np.stack(frames)
         per[n] = f.mean(0)
         std[n] = f.std(0, ddof=1) / np.sqrt(len(f)) if len(f) > 1 else np.nan
-    if np.median(per) <= 0:
-        raise SessionError(f"{cs.root}: the flat-field frames show no light (median response {np.median(per):.3g}): "
+    if max(excess) < 5 * max(noise_dn, 1.0):
+        raise SessionError(f"{cs.root}: the flat-field frames show no light ({max(excess):.3g} DN above the dark): "
                            f"the flat panel never switched on")
     dead = np.ones((H, W), bool)
     for n in range(N):

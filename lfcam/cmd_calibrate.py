@@ -1,0 +1,84 @@
+"""Estimate ψ of this camera from a calibration session, or check a calibration against a shots session.
+
+    lfcam calibrate SESSION [--model per-pixel|parametric|auto] --out CAL.npz [--report PNG]
+    lfcam calibrate --check CAL.npz SESSION
+
+The session comes from 'lfcam capture --plan calibration' (darks, flat fields and point-source
+shots at every stage position). The calibration file holds ψ [N, U, V, H, W, 3] per second of
+exposure at gain 1 with its uncertainty, the dark, the sensor response, bad pixels and, in meta, the
+model, geometry, LED gains and residuals; calibration_report.png (beside CAL.npz unless --report)
+shows whether it can be trusted. --check exits 1 when the mask seems to have moved.
+See docs/calibration.md.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from lfcam.errors import UserError
+
+NAME = "calibrate"
+HELP = "estimate psi from a calibration session (or --check a calibration against a shots session)"
+
+
+def configure(p: argparse.ArgumentParser) -> None:
+    p.add_argument("session", nargs="?", help="calibration session directory (or, with --check, a shots session)")
+    p.add_argument("--model", choices=["per-pixel", "parametric", "auto"], default="auto",
+                   help="model of psi: measured per pixel, fitted mask + geometry, or chosen by held-out residual "
+                        "(default auto)")
+    p.add_argument("--out", help="calibration file to write (CAL.npz)")
+    p.add_argument("--report", help="report image (default: calibration_report.png beside --out)")
+    p.add_argument("--check", metavar="CAL", help="check CAL against the shots SESSION (stage positions, mask moved)")
+    p.add_argument("--ccm", choices=["pinhole", "interpolated", "both"], default="both",
+                   help="parametric CCM model(s) to try (default both; the better fit wins)")
+    p.add_argument("--quiet", action="store_true", help="no progress messages")
+
+
+def run(a: argparse.Namespace) -> int:
+    from lfio.calibration import load, save
+    from lfio.session import Session
+
+    log = (lambda *x: None) if a.quiet else print
+    if a.check:
+        if not a.session:
+            raise UserError("--check CAL needs the shots SESSION to compare with")
+        from calibrate.checks import check_session
+
+        cal = load(a.check)
+        rep = check_session(cal, Session.open(a.session), cal_path=a.check)
+        for p in rep["positions"]:
+            d = f"{p['diff_px']:.3f} mask px" if p["diff_px"] is not None else f"{p['diff_um']:.3f} µm"
+            log(f"shot {p['shot']}: stage {d} from the calibrated position")
+        for t in rep["texture"]:
+            log(f"shot {t['shot']}: mask texture offset {t['shift_px']} px "
+                f"(roughness {t['roughness']:.3g} -> {t['roughness_at_shift']:.3g})")
+        for m in rep["messages"]:
+            log(m)
+        if rep["mask_moved"]:
+            print(f"{a.check}: the mask moved since calibration: recalibrate")
+            return 1
+        print(f"{a.check}: consistent with {a.session}")
+        return 0
+    if not a.session:
+        raise UserError("give the calibration SESSION directory")
+    if not a.out:
+        raise UserError("--out CAL.npz is required")
+    out = Path(a.out)
+    if out.suffix != ".npz":
+        raise UserError(f"{out}: the calibration file must end in .npz")
+    from calibrate.pipeline import calibrate
+    from calibrate.report import write_report
+
+    kinds = ("pinhole", "interpolated") if a.ccm == "both" else (a.ccm,)
+    cal, summary = calibrate(a.session, model=a.model, log=log, kinds=kinds)
+    save(out, cal)
+    report = Path(a.report) if a.report else out.parent / "calibration_report.png"
+    write_report(report, cal, summary)
+    sel = summary.selection
+    print(f"calibration written to {out} (model {summary.model}"
+          + (f"; held-out residual per-pixel {sel['per_pixel']:.2%}, parametric {sel['parametric']:.2%}" if sel else "")
+          + f"), report {report}")
+    for w in summary.warnings:
+        print(f"warning: {w}")
+    return 0

@@ -1,0 +1,64 @@
+"""Calibrate on small simulated benches: accuracy, model selection, the CLI and --check."""
+import numpy as np
+import pytest
+
+from tests.calibrate.conftest import make_sessions, rel_err
+
+
+def test_auto_picks_parametric_for_eq6_optics_and_is_accurate(pinhole_bench):
+    from calibrate.pipeline import calibrate
+
+    cal, summ = calibrate(pinhole_bench["cal"], model="auto", log=lambda *a: None)
+    truth = pinhole_bench["truth"]
+    assert summ.model == "parametric" and summ.par.kind == "pinhole"
+    sel = summ.selection
+    assert sel["parametric"] < sel["per_pixel"]
+    err_par = rel_err(cal.psi, truth, cal.bad_pixels | truth.bad_pixels)
+    err_pp = rel_err(summ.psi_pp, truth, cal.bad_pixels | truth.bad_pixels)
+    assert err_par < err_pp and err_par < 0.02
+    # the bench's hot and dead pixels are found, and ψ is absolute (gains within their spread)
+    assert (cal.bad_pixels & truth.bad_pixels).sum() >= 0.8 * truth.bad_pixels.sum()
+    assert abs(cal.psi.sum() / truth.psi.sum() - 1) < 0.01
+    assert cal.psi_std is not None and cal.psi_std.shape == cal.psi.shape
+
+
+def test_auto_picks_per_pixel_for_per_pixel_defects(tmp_path):
+    from calibrate.pipeline import calibrate
+
+    def defects(bench):
+        rng = np.random.default_rng(5)
+        U, V = bench.views
+        H, W = bench.shape
+        d = 1.0 + 0.25 * rng.standard_normal((U, V, H, W, 1)).astype(np.float32)   # per-pixel, per-view
+        orig = bench.psi_mask
+        import torch
+        bench.psi_mask = lambda off: orig(off) * torch.from_numpy(np.clip(d, 0.2, None))
+
+    s = make_sessions(tmp_path, model="pinhole", bench_patch=defects, shots=False, led_radiance=3.0)
+    cal, summ = calibrate(s["cal"], model="auto", log=lambda *a: None)
+    assert summ.model == "per-pixel"
+    assert summ.selection["per_pixel"] < summ.selection["parametric"]
+
+
+def test_cli_calibrate_and_check(pinhole_bench, tmp_path, capsys):
+    from lfcam.cli import main
+    from lfio.calibration import load
+
+    out = tmp_path / "cal.npz"
+    assert main(["calibrate", str(pinhole_bench["cal"]), "--model", "per-pixel", "--out", str(out), "--quiet"]) == 0
+    cal = load(out)
+    assert cal.meta["model"]["kind"] == "per-pixel" and cal.meta["exposure"] == 1.0
+    assert (tmp_path / "calibration_report.png").stat().st_size > 10_000
+    truth = pinhole_bench["truth"]
+    assert rel_err(cal.psi, truth, cal.bad_pixels | truth.bad_pixels) < 0.04
+    assert main(["calibrate", "--check", str(out), str(pinhole_bench["shots"])]) == 0
+
+
+def test_check_flags_a_moved_mask(pinhole_bench, tmp_path):
+    from lfcam.cli import main
+
+    out = tmp_path / "cal.npz"
+    assert main(["calibrate", str(pinhole_bench["cal"]), "--model", "parametric", "--ccm", "pinhole",
+                 "--out", str(out), "--quiet"]) == 0
+    moved = make_sessions(tmp_path / "moved", model="pinhole", moved_um=10.0, repeats=1)   # 1 mask pixel
+    assert main(["calibrate", "--check", str(out), str(moved["shots"])]) == 1
