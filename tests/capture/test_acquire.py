@@ -1,0 +1,110 @@
+"""Sessions from plans on the simulated rig: verified, resumable, checksummed, never exposing while BUSY."""
+import json
+
+import numpy as np
+import pytest
+
+from capture.acquire import AcquireStats, acquire, verify_session
+from capture.devices import StageError
+from capture.plans import calibration_plan, default_positions_um, shots_plan
+from lfcam.cli import main
+from lfio.session import Session, SessionError
+from sim_device.rig import open_sim_rig
+
+
+@pytest.fixture
+def rig():
+    r = open_sim_rig(shape=(24, 32), views=(3, 3), seed=4)
+    yield r
+    r.close()
+
+
+def _run(rig, out, plan, **kw):
+    return acquire(out, plan, rig.camera, rig.stage, rig.light, rig.mapping, cover=rig.cover, progress=False,
+                   on_frame=rig.on_frame, mask_id=rig.bench.mask_id, seed=rig.bench.seed, **kw)
+
+
+def test_shots_session_is_complete_and_readable(rig, tmp_path):
+    plan = shots_plan(default_positions_um(3, rig.mapping), exposure=0.05, frames_per_shot=2)
+    s = _run(rig, tmp_path / "s", plan)
+    assert verify_session(tmp_path / "s") == []
+    assert s.n_shots == 3 and len(s.by_role("shot")) == 6 and len(s.by_role("dark")) == 2
+    shots, firsts = Session.open(tmp_path / "s").shots()
+    assert shots.shape == (3, 24, 32) and 0.05 < float(np.median(shots)) < 0.9
+    m = json.loads((tmp_path / "s" / "session.json").read_text())
+    assert m["stage_to_mask"]["mask_pitch_um"] == rig.mapping.mask_pitch_um
+    assert {"camera", "stage", "light"} <= set(m["devices"]) and m["devices"]["stage"]["kind"] == "zaber-ascii"
+    for n, rec in enumerate(firsts):
+        st = rec.stage
+        assert st["commanded"] == pytest.approx(list(plan.positions_um[n]))
+        assert st["measured"] != st["commanded"]                     # read back, not copied (noise)
+        assert st["measured"] == pytest.approx(st["commanded"], abs=0.3)
+        assert st["mask_px"] == pytest.approx([3.0 * n, 3.0 * n], abs=0.03)
+        assert len(rec.sha256) == 64 and rec.time.endswith("Z")
+    assert rig.bench.exposed_while_moving == 0 and rig.emulator.moves_started >= 3
+
+
+def test_never_exposes_while_busy(rig, tmp_path):
+    class Hasty:
+        """A stage wrapper whose moves return at once (a buggy driver)."""
+        def __init__(self, s):
+            self.s = s
+
+        def __getattr__(self, k):
+            return getattr(self.s, k)
+
+        def move_abs(self, pos, wait=True):
+            self.s.move_abs(pos, wait=False)
+
+    rig.emulator.time_scale = 1.0                                   # slow moves: still BUSY at the shot
+    plan = shots_plan([(500.0, 500.0), (900.0, 900.0)], darks=0)
+    with pytest.raises(StageError, match="BUSY"):
+        acquire(tmp_path / "s", plan, rig.camera, Hasty(rig.stage), rig.light, rig.mapping, cover=rig.cover,
+                progress=False)
+    assert rig.bench.exposed_while_moving == 0
+
+
+def test_interrupted_session_resumes_to_a_verified_one(rig, tmp_path):
+    out = tmp_path / "c"
+    plan = calibration_plan(default_positions_um(2, rig.mapping), (3, 3), exposure=0.1, repeats=1, darks=2)
+    with pytest.raises(KeyboardInterrupt):
+        _run(rig, out, plan, stop_after=20)
+    problems = verify_session(out)
+    assert any("incomplete" in p for p in problems) and any("not taken" in p for p in problems)
+    before = {r.file: r.sha256 for r in Session.open(out).frames}
+    assert len(before) == 20
+    (out / "frames" / ".half-written.tif.tmp").write_bytes(b"xx")   # a crash mid-write leaves this
+    stats = AcquireStats()
+    _run(rig, out, plan, resume=True, stats=stats)
+    assert verify_session(out) == []
+    after = {r.file: r.sha256 for r in Session.open(out).frames}
+    assert len(after) == plan.n_frames and stats.frames_kept == 20
+    assert stats.frames_taken == plan.n_frames - 20
+    assert all(after[f] == h for f, h in before.items())            # good frames were not retaken
+    assert not (out / "frames" / ".half-written.tif.tmp").exists()
+
+
+def test_bad_checksum_is_detected_and_retaken(rig, tmp_path, capsys):
+    out = tmp_path / "s"
+    plan = shots_plan(default_positions_um(2, rig.mapping))
+    _run(rig, out, plan)
+    victim = out / "frames" / "shot_n1_r0.tif"
+    data = bytearray(victim.read_bytes())
+    data[-1] ^= 0xFF
+    victim.write_bytes(bytes(data))
+    assert verify_session(out) == ["frames/shot_n1_r0.tif: checksum mismatch"]
+    assert main(["verify", str(out)]) == 1
+    assert "checksum mismatch" in capsys.readouterr().err
+    stats = AcquireStats()
+    _run(rig, out, plan, resume=True, stats=stats)
+    assert stats.frames_taken == 1 and stats.retaken == ["frames/shot_n1_r0.tif: checksum mismatch"]
+    assert verify_session(out) == [] and main(["verify", str(out)]) == 0
+
+
+def test_resume_with_another_plan_is_refused(rig, tmp_path):
+    out = tmp_path / "s"
+    _run(rig, out, shots_plan(default_positions_um(1, rig.mapping)))
+    with pytest.raises(SessionError, match="different plan"):
+        _run(rig, out, shots_plan(default_positions_um(2, rig.mapping)), resume=True)
+    with pytest.raises(SessionError, match="already exists"):
+        _run(rig, out, shots_plan(default_positions_um(1, rig.mapping)))

@@ -1,0 +1,50 @@
+"""`lfcam capture` and `lfcam verify` end to end on the simulated bench."""
+import json
+
+import numpy as np
+import pytest
+
+from lfcam.cli import main
+from lfio import calibration as calib_io
+from lfio.session import Session
+
+
+def test_capture_shots_with_truth_and_verify(tmp_path, capsys):
+    out, truth = tmp_path / "s1", tmp_path / "truth"
+    rc = main(["capture", "--camera", "sim", "--stage", "sim", "--light", "sim", "--plan", "shots", "--shots", "3",
+               "--size", "24x32", "--out", str(out), "--truth", str(truth), "--no-progress"])
+    assert rc == 0 and "verified OK" in capsys.readouterr().out
+    assert main(["verify", str(out)]) == 0
+    s = Session.open(out)
+    assert s.n_shots == 3 and s.complete and s.manifest["devices"]["sim"]["shape"] == [24, 32]
+    cal = calib_io.load(truth / "calibration.npz")
+    assert cal.psi.shape == (3, 5, 5, 24, 32, 3) and cal.exposure == 1.0
+    calib_io.check_matches(cal, s.n_shots, tuple(s.sensor.shape), s.sensor.cfa)
+    for name in ("lightfield.npz", "sensor_defects.npz", "mask.npz", "light.json"):
+        assert (truth / name).is_file()
+    gains = np.array(json.loads((truth / "light.json").read_text())["led_gains"])
+    assert gains.shape == (5, 5, 3) and 0.8 <= gains.min() < gains.max() <= 1.2
+
+
+def test_capture_through_the_tethered_driver_and_resume(tmp_path, capsys):
+    out = tmp_path / "s2"
+    args = ["capture", "--camera", "sim:tethered", "--plan", "shots", "--shots", "2", "--size", "24x32",
+            "--out", str(out), "--no-progress"]
+    assert main(args) == 0
+    assert Session.open(out).manifest["devices"]["camera"]["kind"] == "tethered-raw"
+    (out / "frames" / "shot_n0_r0.tif").unlink()
+    assert main(["verify", str(out)]) == 1
+    assert main(args + ["--resume"]) == 0 and main(["verify", str(out)]) == 0
+    assert main(args) == 2                                          # exists: refuses to overwrite
+    assert "already exists" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("argv, msg", [
+    (["--camera", "sim", "--stage", "serial:/dev/null"], "simulated bench needs"),
+    (["--camera", "tethered:/nonexistent", "--stage", "serial:/dev/null", "--light", "none", "--truth", "t"],
+     "only available on the simulated bench"),
+    (["--shots", "2", "--positions", "500,500"], "--shots 2 but 1 --positions"),
+])
+def test_capture_user_errors(tmp_path, capsys, argv, msg):
+    assert main(["capture", "--out", str(tmp_path / "x"), "--no-progress"] + argv) == 2
+    assert msg in capsys.readouterr().err
