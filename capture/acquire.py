@@ -6,8 +6,9 @@ Guarantees:
   lists it; the manifest is replaced atomically (batched: at most ``manifest_every_s`` behind the frames,
   and always at the end or on Ctrl-C), so an interrupted session can be verified and resumed;
 * the stage is moved only when the position changes, and the camera never exposes while the stage is
-  BUSY: :meth:`Stage.wait_idle` (IDLE + settle) after every move and a final ``is_busy()`` check
-  right before each exposure;
+  BUSY: :meth:`Stage.wait_idle` (IDLE + settle) after every move and one more ``is_busy()`` check
+  right before the first exposure after each move (nothing moves the stage between frames at one
+  position, so later frames there skip that serial round trip);
 * each FrameRecord carries ``stage = {"commanded": [µm], "measured": [µm] read back after the move,
   "mask_px": [px]}``, the light state, exposure, gain, sha256 and time;
 * ``resume=True`` reopens the session, checks it was started with the same plan, keeps every listed
@@ -198,6 +199,7 @@ def acquire(out: str | Path, plan: Plan, camera: Camera, stage: Stage, light: Li
     bar = tqdm(total=plan.n_frames, initial=stats.frames_kept, disable=not progress, unit="frame",
                desc=f"capture {plan.kind}", file=sys.stderr, dynamic_ncols=True)
     here: tuple | None = None
+    check_busy = True
     measured: list[float] | None = None
     try:
         for step in todo:
@@ -208,15 +210,18 @@ def acquire(out: str | Path, plan: Plan, camera: Camera, stage: Stage, light: Li
                 stats.moves += 1
                 here = step.position_um
                 measured = list(stage.position())
+                check_busy = True
             if measured is None:
                 measured = list(stage.position())
             cover.set(step.covered)
             light.apply(step.light)
             if camera.exposure != step.exposure:
                 camera.set_exposure(step.exposure)
-            if stage.is_busy():
-                raise StageError("the stage reports BUSY right before an exposure: refusing to expose "
-                                 "while the mask moves")
+            if check_busy:             # first exposure after a move: ask the stage once more
+                if stage.is_busy():
+                    raise StageError("the stage reports BUSY right before an exposure: refusing to expose "
+                                     "while the mask moves")
+                check_busy = False
             t_exp = now_iso()
             data = camera.capture()
             stats.exposure_s += step.exposure

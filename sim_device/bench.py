@@ -160,6 +160,7 @@ class Bench:
         self.off_mask_frames = 0     # frames rendered with the mask pattern off the sensor (opaque holder)
         self.covered = False          # lens cap on / calibration light mounted: no scene light
         self._psi_cache: dict = {}
+        self._lf_t: torch.Tensor | None = None
         self._noise_gen = torch.Generator().manual_seed(seed + 1)
         self.frames_exposed = 0
         self.exposed_while_moving = 0
@@ -249,8 +250,13 @@ class Bench:
             return exposure * np.broadcast_to(self.dark_rate, self.shape).astype(np.float64)
         off = self.true_offset_px() if offset_px is None else offset_px
         psi = self.psi_mask(off)
-        L = torch.from_numpy(np.ascontiguousarray(self.radiance(), dtype=np.float32))
-        s = torch.einsum("uvhwc,uvhwc->hw", psi, L).double().numpy()
+        if self.light_is_on():     # the light is uniform over x: Σ ψ(x,u,v,c)·L(u,v,c) without building L
+            per_view = self.led_radiance * self.led_gain * self.led_drive / 255.0 + self.panel_drive / 255.0
+            s = torch.einsum("uvhwc,uvc->hw", psi, torch.from_numpy(per_view.astype(np.float32))).double().numpy()
+        else:
+            if self._lf_t is None:
+                self._lf_t = torch.from_numpy(np.ascontiguousarray(self.lf * self.scene_radiance, dtype=np.float32))
+            s = torch.einsum("uvhwc,uvhwc->hw", psi, self._lf_t).double().numpy()
         return exposure * (s * self.response + self.dark_rate)
 
     def expected_frame(self, exposure: float, gain: float = 1.0, offset_px=None) -> np.ndarray:

@@ -34,6 +34,7 @@ class SimCamera:
         self.readout_s = readout_s
         self.strict = strict
         self.exposure_time_total = 0.0
+        self.render_excess_s = 0.0
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -81,6 +82,7 @@ class SimCamera:
         t0 = time.monotonic()
         frame = self.bench.expose(self._exposure, self._gain)
         self.exposure_time_total += self._exposure
+        self.render_excess_s += max(0.0, time.monotonic() - t0 - self._exposure)   # simulator cost, not capture
         if self.realtime:
             rest = t0 + self._exposure + self.readout_s - time.monotonic()
             if rest > 0:

@@ -72,7 +72,7 @@ class ZaberEmulator:
         self.log: list[str] = []
         self.busy_polls = 0
         self.moves_started = 0
-        self.total_move_time = 0.0
+        self._intervals: list[tuple[float, float]] = []
         self.master, self.slave = pty.openpty()
         tty.setraw(self.slave)
         self.port = os.ttyname(self.slave)
@@ -98,6 +98,18 @@ class ZaberEmulator:
             for a in self.ax:
                 self._update(a, now)
             return any(a.moving for a in self.ax)
+
+    @property
+    def total_move_time(self) -> float:
+        """Seconds during which at least one axis was moving (concurrent axes counted once)."""
+        with self._lock:
+            iv = sorted(self._intervals)
+        total, end = 0.0, -float("inf")
+        for a, b in iv:
+            if b > end:
+                total += b - max(a, end)
+                end = b
+        return total
 
     def inject_stall(self, axis: int = 1, at_fraction: float = 0.5) -> None:
         """The next move of ``axis`` (1-based) stops part way and raises FS (stalled)."""
@@ -168,7 +180,7 @@ class ZaberEmulator:
         a.flags.discard("NI")
         a.moving = True
         self.moves_started += 1
-        self.total_move_time += a.duration
+        self._intervals.append((now, now + a.duration))
 
     # -- protocol ------------------------------------------------------------------------
     def _flag(self, axes: list[_Axis]) -> str:
