@@ -22,13 +22,13 @@ API summary
   - ``bench.truth_calibration(positions_px) -> lfio.calibration.Calibration`` (ψ per unit exposure);
   - ``bench.export_truth(folder, positions_px)``: calibration.npz, lightfield.npz, sensor_defects.npz,
     led_gains.json.
-  - ``bench.scene_mode`` ("scene" or "light"): with the light source ``off`` the camera sees the scene;
-    with a point/flat lit it sees only the calibration light (the scene is covered).
+  - ``bench.covered`` (lens cap / calibration light mounted): with the light ``off`` and not covered the camera sees the scene;
+    with a point/flat lit it sees only the calibration light. ``bench.led_gain [U, V, 3]`` are the unknown LED gains.
 
 * ``sim_device.zaber_emulator.ZaberEmulator(bench=None, axes=2, velocity=…, accel=…, backlash_steps=…,
   position_noise_steps=…, limit_max=…, time_scale=1.0)`` — runs on a pty: ``emu.port`` is the
   slave's ``os.ttyname`` to give to ``serial.Serial``/``capture.zaber.ZaberStage``; ``emu.true_position_steps()``;
-  fault injection: ``emu.inject_stall(axis)``, ``emu.mute(n_replies)``, ``emu.set_unresponsive(bool)``.
+  fault injection: ``emu.inject_stall(axis, at_fraction)``, ``emu.mute(n_replies)``, ``emu.unresponsive = True``; ``emu.total_move_time`` (s).
 * ``sim_device.hid_fake.FakeHidDevice(bench)`` — the ``hid.device`` methods (``open``,
   ``open_path``, ``send_feature_report``, ``get_feature_report``, ``close``); decodes blink(1)
   reports and sets ``bench.light``; ``fake_hid_module(bench)`` gives an object usable as module ``hid``.
