@@ -45,6 +45,7 @@ class ParametricModel:
     residual_rms: float                    # relative RMS residual of the fit
     registration: dict = field(default_factory=dict)
     history: list = field(default_factory=list)
+    gains: np.ndarray | None = None        # [U, V, 3] relative LED gains k (geometric mean 1 per colour)
 
     def to_json(self) -> dict:
         return {"kind": self.kind, "geometry": self.geometry.to_json(), "mask_shape": list(self.mask.shape),
@@ -98,13 +99,17 @@ class _Op:
         Hm, Wm, L = m.shape
         m2 = m.reshape(Hm, Wm * L)
         out = torch.empty(U, V, self.K)
-        f = self.cfa_val if scale is None else self.cfa_val * scale
+        f = self._factor(scale)
         for u in range(U):
             t = torch.sparse.mm(By[u], m2).reshape(H, Wm, L).permute(1, 0, 2).reshape(Wm, H * L)
             for v in range(V):
                 z = torch.sparse.mm(Bx[v], t).reshape(-1)        # [W, H, 3] flattened
-                out[u, v] = z[self.idx_whc] * f
+                out[u, v] = z[self.idx_whc] * (f if f.dim() == 1 else f[u, v])
         return out
+
+    def _factor(self, scale):
+        """CFA × scale; ``scale`` is None, per entry ``[K]`` or per view and entry ``[U, V, K]``."""
+        return self.cfa_val if scale is None else self.cfa_val * scale
 
     def forward(self, m, mats, scale=None) -> torch.Tensor:
         return torch.stack([self.forward_shot(m, mats[n], scale) for n in sorted(mats)])
@@ -114,7 +119,7 @@ class _Op:
         U, V = self.views
         H, W = self.shape
         Hm, Wm = self.mask_shape
-        f = self.cfa_val if scale is None else self.cfa_val * scale
+        f = self._factor(scale)
         acc = torch.zeros(Hm, Wm * 3)
         for n in sorted(mats):
             _, _, ByT, BxT = mats[n]
@@ -122,7 +127,7 @@ class _Op:
                 t = torch.zeros(Wm, H * 3)
                 for v in range(V):
                     z = torch.zeros(W * H * 3)
-                    z[self.idx_whc] = res[n, u, v] * f
+                    z[self.idx_whc] = res[n, u, v] * (f if f.dim() == 1 else f[u, v])
                     t += torch.sparse.mm(BxT[v], z.reshape(W, H * 3))
                 t = t.reshape(Wm, H, 3).permute(1, 0, 2).reshape(H, Wm * 3)
                 acc += torch.sparse.mm(ByT[u], t)
@@ -154,61 +159,74 @@ def _compact(op: _Op, psi: np.ndarray) -> torch.Tensor:
 # initial geometry by registration
 # ---------------------------------------------------------------------------------------------
 
+def _detrend(img: np.ndarray, good: np.ndarray, period: int, sigma: float = 12.0) -> np.ndarray:
+    """Remove what is fixed on the sensor and smooth (vignetting): the low-pass of each CFA sub-lattice."""
+    from scipy.ndimage import gaussian_filter
+
+    out = np.zeros_like(img, dtype=np.float64)
+    for py in range(period):
+        for px in range(period):
+            sub = img[py::period, px::period].astype(np.float64)
+            w = good[py::period, px::period].astype(np.float64)
+            lo = gaussian_filter(sub * w, sigma / period) / np.maximum(gaussian_filter(w, sigma / period), 1e-6)
+            out[py::period, px::period] = np.where(w > 0, sub - lo, 0.0)
+    return out
+
+
 def register_views(psi: np.ndarray, cfa_tile: np.ndarray | None, good: np.ndarray) -> dict:
-    """Shift (sensor px) of every view of every shot relative to the central view of shot 0."""
+    """Mask shifts (sensor px) between neighbouring views and between shots, by registration.
+
+    Views far apart see differently blurred textures (interpolated optics) and share the sensor's fixed
+    pattern, so registering every view against one reference is unreliable; neighbours along the
+    central row and column of every shot are registered instead (``pairs_v``/``pairs_u``: the shift of
+    view (u, v+1) relative to (u, v), and of (u+1, v) relative to (u, v)), and the central view of every
+    shot against that of shot 0 (``shot_shifts``). ``shifts [N, U, V, 2]`` chains them along the central
+    row and column (NaN elsewhere), for the report."""
     from calibrate.register import register_mosaic
 
     N, U, V, H, W, _ = psi.shape
-    mos = psi.sum(-1) * good
+    period = 1 if cfa_tile is None else cfa_tile.shape[0]
     uc, vc = U // 2, V // 2
-    ref = mos[0, uc, vc]
-    shifts = np.zeros((N, U, V, 2))
-    ncc = np.zeros((N, U, V))
+    mos = lambda n, u, v: _detrend(psi[n, u, v].sum(-1), good, period)
+    pairs_v = np.full((N, V - 1, 2), np.nan)
+    pairs_u = np.full((N, U - 1, 2), np.nan)
+    ncc_v = np.zeros((N, V - 1))
+    ncc_u = np.zeros((N, U - 1))
+    shot_shifts = np.zeros((N, 2))
+    shot_ncc = np.ones(N)
+    centre = [mos(n, uc, vc) for n in range(N)]
     for n in range(N):
-        for u in range(U):
-            for v in range(V):
-                if n == 0 and u == uc and v == vc:
-                    ncc[n, u, v] = 1.0
-                    continue
-                s, q = register_mosaic(ref, mos[n, u, v], cfa_tile)
-                shifts[n, u, v] = s
-                ncc[n, u, v] = q
-    return {"shifts": shifts, "ncc": ncc}
+        row = [centre[n] if v == vc else mos(n, uc, v) for v in range(V)]
+        col = [centre[n] if u == uc else mos(n, u, vc) for u in range(U)]
+        for v in range(V - 1):
+            pairs_v[n, v], ncc_v[n, v] = register_mosaic(row[v], row[v + 1], cfa_tile)
+        for u in range(U - 1):
+            pairs_u[n, u], ncc_u[n, u] = register_mosaic(col[u], col[u + 1], cfa_tile)
+        if n > 0:
+            shot_shifts[n], shot_ncc[n] = register_mosaic(centre[0], centre[n], cfa_tile)
+    shifts = np.full((N, U, V, 2), np.nan)
+    for n in range(N):
+        cv = np.concatenate([[0.0], np.cumsum(pairs_v[n][:, 1])])
+        cu = np.concatenate([[0.0], np.cumsum(pairs_u[n][:, 0])])
+        shifts[n, uc, :, 1] = shot_shifts[n, 1] + cv - cv[vc]
+        shifts[n, uc, :, 0] = shot_shifts[n, 0]
+        shifts[n, :, vc, 0] = shot_shifts[n, 0] + cu - cu[uc]
+        shifts[n, :, vc, 1] = shot_shifts[n, 1]
+    return {"pairs_v": pairs_v, "pairs_u": pairs_u, "ncc_v": ncc_v, "ncc_u": ncc_u,
+            "shot_shifts": shot_shifts, "shot_ncc": shot_ncc, "shifts": shifts}
 
 
-def fit_linear_geometry(shifts: np.ndarray, ncc: np.ndarray, min_ncc: float = 0.2) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Robust least squares of ``s(n, u, v) = γ ⊙ (u − u_c, v − v_c) + o_n``; returns (γ, o [N, 2], inliers)."""
-    N, U, V, _ = shifts.shape
-    uu = np.arange(U) - (U - 1) / 2
-    vv = np.arange(V) - (V - 1) / 2
-    ok = ncc > min_ncc
+def fit_linear_geometry(reg: dict, min_ncc: float = 0.2) -> tuple[np.ndarray, np.ndarray, int]:
+    """γ (per axis) = median neighbour shift over reliable pairs; o_n = shift of shot n's central view."""
     gamma = np.zeros(2)
-    offs = np.zeros((N, 2))
-    for it in range(4):
-        for a, coord in ((0, uu[None, :, None] * np.ones((N, U, V))), (1, vv[None, None, :] * np.ones((N, U, V)))):
-            rows, rhs = [], []
-            for n in range(N):
-                for u in range(U):
-                    for v in range(V):
-                        if ok[n, u, v]:
-                            row = np.zeros(1 + N)
-                            row[0] = coord[n, u, v]
-                            row[1 + n] = 1.0
-                            rows.append(row)
-                            rhs.append(shifts[n, u, v, a])
-            A = np.array(rows)
-            cols = A.any(0)
-            sol = np.zeros(1 + N)
-            sol[cols], *_ = np.linalg.lstsq(A[:, cols], np.array(rhs), rcond=None)
-            gamma[a] = sol[0]
-            offs[:, a] = sol[1:]
-        pred = gamma * np.stack(np.meshgrid(uu, vv, indexing="ij"), -1)[None] + offs[:, None, None, :]
-        err = np.abs(pred - shifts).max(-1)
-        new_ok = (ncc > min_ncc) & (err < max(0.75, 3 * np.median(err[ok]) if ok.any() else 0.75))
-        if (new_ok == ok).all():
-            break
-        ok = new_ok
-    return gamma, offs, ok
+    used = 0
+    for a, (pairs, ncc) in enumerate(((reg["pairs_u"], reg["ncc_u"]), (reg["pairs_v"], reg["ncc_v"]))):
+        ok = ncc > min_ncc
+        if not ok.any():
+            ok = ncc > -np.inf
+        gamma[a] = float(np.median(pairs[..., a][ok])) if pairs.size else 0.0
+        used += int(ok.sum())
+    return gamma, reg["shot_shifts"].copy(), used
 
 
 # ---------------------------------------------------------------------------------------------
@@ -216,8 +234,15 @@ def fit_linear_geometry(shifts: np.ndarray, ncc: np.ndarray, min_ncc: float = 0.
 # ---------------------------------------------------------------------------------------------
 
 class ParametricFitter:
+    """Fits mask, response r(x), optionally the per-(view, colour) gains k, and the geometry.
+
+    With ``fit_gains`` the data are ``D = k(u, λ) · r(x) · CFA · B m`` (point frames whose LED
+    intensities are unknown): k is solved in closed form with the others, normalised to a geometric
+    mean of 1 per colour (the scale per colour is the flat field's job, :mod:`calibrate.gains`).
+    """
+
     def __init__(self, psi: np.ndarray, good: np.ndarray, cfa: np.ndarray, kind: str = "pinhole",
-                 weights: np.ndarray | None = None, log=None):
+                 weights: np.ndarray | None = None, log=None, fit_gains: bool = False):
         self.N, U, V, H, W, _ = psi.shape
         self.views = (U, V)
         self.shape = (H, W)
@@ -225,6 +250,8 @@ class ParametricFitter:
         self.good = good
         self.kind = kind
         self.psi = psi
+        self.fit_gains = fit_gains
+        self.k = torch.ones(U, V, 3)
         self.log = log or (lambda *a: None)
 
     def _setup(self, geometry: om.MaskGeometry, slack: int = 4):
@@ -243,8 +270,16 @@ class ParametricFitter:
         self.mask_shape = mshape
 
     # -- sub-problems ---------------------------------------------------------------------
+    def _kscale(self):
+        """Gains at the selected entries ``[U, V, K]`` (None when gains are not fitted)."""
+        if not self.fit_gains:
+            return None
+        return self.k[:, :, torch.as_tensor(self.op.c)]
+
     def _scale(self):
-        return self.r[self.op.pix]
+        rs = self.r[self.op.pix]
+        ks = self._kscale()
+        return rs if ks is None else rs * ks
 
     def solve_mask(self, mats, m0: torch.Tensor | None, iters: int = 25, tol: float = 1e-5) -> torch.Tensor:
         op = self.op
@@ -280,7 +315,7 @@ class ParametricFitter:
 
     def solve_response(self, m, mats):
         op = self.op
-        Q = op.forward(m, mats, None)                          # [N, U, V, K] without r
+        Q = op.forward(m, mats, self._kscale())                # [N, U, V, K] without r
         num = torch.zeros(op.n_pix, dtype=torch.float64)
         den = torch.zeros(op.n_pix, dtype=torch.float64)
         num.index_add_(0, op.pix, (self.D * Q).sum((0, 1, 2)).double())
@@ -290,6 +325,29 @@ class ParametricFitter:
         mean = float(r[good].mean())
         self.r = (r / mean).float()
         return m * mean
+
+    def solve_gains(self, m, mats):
+        """Closed-form k(u, λ) given m and r; returns m rescaled so that k has geometric mean 1 per colour."""
+        if not self.fit_gains:
+            return m
+        op = self.op
+        Q = op.forward(m, mats, self.r[op.pix])                # [N, U, V, K] without k
+        c = torch.as_tensor(op.c)
+        U, V = self.views
+        num = torch.zeros(U, V, 3, dtype=torch.float64)
+        den = torch.zeros(U, V, 3, dtype=torch.float64)
+        dq = (self.D * Q).sum(0).double()                        # [U, V, K]
+        qq = (Q * Q).sum(0).double()
+        for ch in range(3):
+            sel = c == ch
+            if bool(sel.any()):
+                num[..., ch] = dq[..., sel].sum(-1)
+                den[..., ch] = qq[..., sel].sum(-1)
+        k = torch.where(den > 0, num / den.clamp_min(1e-300), torch.ones_like(num))
+        k = k.clamp_min(1e-6)
+        gm = torch.exp(torch.log(k).mean((0, 1)))                # [3]
+        self.k = (k / gm).float()
+        return m * gm.float()
 
     def cost(self, m, mats) -> float:
         res = self.D - self.op.forward(m, mats, self._scale())
@@ -358,9 +416,16 @@ class ParametricFitter:
         return mt, max(lam / 3, 1e-6), ca, a * step, ma
 
     # -- driver ---------------------------------------------------------------------------
+    def _alternate(self, m, mats, iters: int):
+        m = self.solve_mask(mats, m, iters=iters)
+        m = self.solve_gains(m, mats)
+        return self.solve_response(m, mats)
+
     def fit(self, init: om.MaskGeometry, outer: int = 6, registration: dict | None = None,
-            mask0: np.ndarray | None = None, response0: np.ndarray | None = None) -> ParametricModel:
-        t0 = time.time()
+            mask0: np.ndarray | None = None, response0: np.ndarray | None = None, first_iters: int = 40,
+            inner: int = 15, polish: int = 0) -> ParametricModel:
+        """Alternate mask / gains / response with Levenberg–Marquardt geometry steps (``outer`` of them),
+        then ``polish`` more mask / gains / response rounds at the final geometry."""
         self._setup(init)
         if response0 is not None:
             self.r = torch.as_tensor(response0.ravel(), dtype=torch.float32)
@@ -368,8 +433,7 @@ class ParametricFitter:
         m = None
         if mask0 is not None and tuple(mask0.shape[:2]) == tuple(self.mask_shape):
             m = torch.as_tensor(mask0, dtype=torch.float32)
-        m = self.solve_mask(mats, m, iters=40 if m is None else 15)
-        m = self.solve_response(m, mats)
+        m = self._alternate(m, mats, first_iters if m is None else inner)
         lam = 1e-3
         hist = []
         D2 = float((self.D.double() ** 2).sum())
@@ -377,8 +441,7 @@ class ParametricFitter:
         hist.append(c)
         for it in range(outer):
             mats, lam, c_geo, step, m = self.geometry_step(m, mats, lam)
-            m = self.solve_mask(mats, m, iters=15)
-            m = self.solve_response(m, mats)
+            m = self._alternate(m, mats, inner)
             c_new = self.cost(m, mats)
             self.log(f"  {self.kind} fit {it}: rel residual {math.sqrt(c_new / D2):.4%}, "
                      f"view shift {tuple(round(x, 3) for x in self.geometry.view_shift)}, step {np.abs(step).max():.3g}")
@@ -387,11 +450,16 @@ class ParametricFitter:
                 c = c_new
                 break
             c = c_new
+        for it in range(polish):
+            m = self._alternate(m, mats, inner)
+            c = self.cost(m, mats)
+            hist.append(c)
         self.mats = mats
         self.m = m
         return ParametricModel(kind=self.kind, geometry=self.geometry, mask=m.numpy(),
                                response=self.r.numpy().reshape(self.shape), residual_rms=math.sqrt(c / D2),
-                               registration=registration or {}, history=[math.sqrt(h / D2) for h in hist])
+                               registration=registration or {}, history=[math.sqrt(h / D2) for h in hist],
+                               gains=self.k.numpy().copy() if self.fit_gains else None)
 
     def std(self) -> np.ndarray:
         """Per-element standard deviation of the fitted ψ, from the residual and the normal equations' diagonal."""
@@ -413,36 +481,65 @@ def render(model: ParametricModel, views, cfa: np.ndarray) -> np.ndarray:
 
 def initial_geometry(psi: np.ndarray, good: np.ndarray, cfa_tile: np.ndarray | None, pitch=(1.0, 1.0)):
     reg = register_views(psi, cfa_tile, good)
-    gamma, offs, ok = fit_linear_geometry(reg["shifts"], reg["ncc"])
+    gamma, offs, used = fit_linear_geometry(reg)
     # view u sees the mask at ξ = origin + x + γ·u + o_n: its image is the texture moved by −(γ·u + o_n)
     gamma, offs = -gamma, -offs
     geom = om.MaskGeometry(view_shift=(float(gamma[0]), float(gamma[1])), pitch=tuple(pitch),
                            offsets=[(float(o[0]), float(o[1])) for o in offs])
     info = {"view_shift": gamma.round(4).tolist(), "offsets": offs.round(4).tolist(),
-            "views_registered": int(ok.sum()), "views_total": int(ok.size),
-            "shifts": reg["shifts"].round(4).tolist(), "ncc": reg["ncc"].round(4).tolist()}
+            "pairs_registered": used, "pairs_total": int(reg["ncc_u"].size + reg["ncc_v"].size),
+            "shifts": np.round(reg["shifts"], 4).tolist(), "neighbour_ncc_min": float(min(reg["ncc_u"].min(initial=1),
+                                                                                        reg["ncc_v"].min(initial=1)))}
     return geom, info
+
+
+def crop_box(shape: tuple[int, int], size: tuple[int, int] = (128, 160)) -> tuple[slice, slice]:
+    """The central region (even start, so the CFA phase is kept) where geometry and gains are fitted.
+
+    The geometry (γ, o_n) and the LED gains are global: a crop of a few 10⁴ pixels pins them far
+    below the noise of ψ, at a fraction of the cost of the full sensor."""
+    out = []
+    for n, c in zip(shape, size):
+        c = min(n, c)
+        a = ((n - c) // 2) & ~1
+        out.append(slice(a, a + c))
+    return tuple(out)  # type: ignore[return-value]
 
 
 def fit(psi: np.ndarray, good: np.ndarray, cfa: np.ndarray, kinds=("pinhole", "interpolated"),
         init: om.MaskGeometry | None = None, reg_info: dict | None = None, outer: int = 6,
-        log=None, warm: ParametricModel | None = None) -> tuple[ParametricModel, dict[str, float], ParametricFitter]:
-    """Fit every kind in ``kinds`` to the absolute per-pixel ψ estimate; the best one by residual wins."""
+        log=None, warm: ParametricModel | None = None, fit_gains: bool = False,
+        polish: int = 2) -> tuple[ParametricModel, dict[str, float], ParametricFitter]:
+    """Fit every kind in ``kinds`` (geometry by registration + LM, mask, response, optionally the LED
+    gains); the best one by residual wins."""
     log = log or (lambda *a: None)
     tile = cfa[:2, :2] if not (cfa > 0).all() else None
-    if init is None:
+    if init is None and warm is None:
         init, reg_info = initial_geometry(psi, good, tile)
         log(f"  registration: view shift {init.view_shift}, offsets {init.offsets}")
     best, scores, best_f = None, {}, None
     for kind in kinds:
-        f = ParametricFitter(psi, good, cfa, kind=kind, log=log)
+        f = ParametricFitter(psi, good, cfa, kind=kind, log=log, fit_gains=fit_gains)
         if warm is not None and warm.kind == kind:
             g = om.MaskGeometry(view_shift=warm.geometry.view_shift, pitch=warm.geometry.pitch,
                                 offsets=warm.geometry.offsets)
-            mdl = f.fit(g, outer=outer, registration=reg_info, response0=warm.response)
+            mdl = f.fit(g, outer=outer, registration=reg_info or warm.registration,
+                        response0=warm.response if warm.response.shape == f.shape else None, polish=polish)
         else:
-            mdl = f.fit(init, outer=outer, registration=reg_info)
+            mdl = f.fit(init, outer=outer, registration=reg_info, polish=polish)
         scores[kind] = mdl.residual_rms
         if best is None or mdl.residual_rms < best.residual_rms:
             best, best_f = mdl, f
     return best, scores, best_f
+
+
+def fit_full(psi: np.ndarray, good: np.ndarray, cfa: np.ndarray, crop_model: ParametricModel,
+             response0: np.ndarray | None = None, rounds: int = 3, log=None) -> tuple[ParametricModel, ParametricFitter]:
+    """Mask and response over the whole sensor at the geometry fitted on the crop (gains already applied:
+    ``psi`` is absolute). ``rounds`` mask / response alternations (CG 24, then 12 iterations)."""
+    f = ParametricFitter(psi, good, cfa, kind=crop_model.kind, log=log)
+    g = om.MaskGeometry(view_shift=crop_model.geometry.view_shift, pitch=crop_model.geometry.pitch,
+                        offsets=crop_model.geometry.offsets)
+    mdl = f.fit(g, outer=0, registration=crop_model.registration, response0=response0, first_iters=24,
+                inner=12, polish=max(0, rounds - 1))
+    return mdl, f

@@ -13,6 +13,7 @@ from calibrate import checks, darkflat, gains as gains_mod, parametric, pointsou
 from calibrate.frames import CalibrationSession, mask_pitch_um
 
 MODELS = ("per-pixel", "parametric", "auto")
+GAIN_MODEL_MAX_RESIDUAL = 0.3     # above this crop-fit residual the LED gains fall back to the flat-only solve
 
 
 @dataclass
@@ -76,12 +77,36 @@ def calibrate(path, model: str = "auto", log=print, kinds: tuple[str, ...] | Non
             Pvar = Pvar * cfa
             if pd.split is not None:
                 pd.split = (pd.split[0] * cfa, pd.split[1] * cfa)
-    g = gains_mod.solve_gains(P, Pvar, ff.per_shot, good, cs.colours)
+    kinds = kinds or ("pinhole", "interpolated")
+    if model == "auto" and pd.split is None:
+        raise CalibrationError(f"{cs.root}: --model auto needs at least 2 repeats of every point frame to "
+                               f"hold some out (this session has 1); choose --model per-pixel or parametric")
+    # 1. Geometry, mask and the *relative* LED gains on a central crop, from the point frames alone: every
+    #    view sees the same mask, so the gains are what makes the views consistent (the flat field alone
+    #    cannot separate neighbouring views whose ψ are nearly collinear, as with interpolated optics).
+    #    With auto, the crop is fitted on the even repeats (A) and scored on the odd ones (B).
+    box = parametric.crop_box((H, W))
+    crop = lambda a: np.ascontiguousarray(a[..., box[0], box[1], :])
+    fit_src = pd.split[0] if model == "auto" else P
+    par_c, scores, fit_c = parametric.fit(crop(fit_src), good[box], cfa[box], kinds=kinds, fit_gains=True,
+                                          log=log, outer=6)
+    tm["crop_fit_s"] = time.time() - t0 - sum(tm.values())
+    g_flat = None
+    if par_c.residual_rms < GAIN_MODEL_MAX_RESIDUAL:
+        k = par_c.gains.astype(np.float64)
+        n_ent = max(1, int(good[box].sum()) * N // max(1, len(cs.colours)))
+        k_std = k * par_c.residual_rms / np.sqrt(n_ent)
+        g, scale = gains_mod.scale_gains(P, k, k_std, ff.per_shot, good, cs.colours)
+    else:
+        warnings.append(f"the parametric model fits the point frames poorly ({par_c.residual_rms:.1%} residual): "
+                        f"LED gains from the flat field alone (ill-conditioned for smooth optics)")
+        g = gains_mod.solve_gains(P, Pvar, ff.per_shot, good, cs.colours)
+        scale = None
     ginv = np.nan_to_num(1.0 / g.gain)[None, :, :, None, None, :]          # [1, U, V, 1, 1, 3]
     psi_pp = (P * ginv).astype(np.float32)
     var_pp = (Pvar * ginv ** 2 + (psi_pp * np.nan_to_num(g.std / g.gain)[None, :, :, None, None, :]) ** 2)
     tm["gains_s"] = time.time() - t0 - sum(tm.values())
-    log(f"  LED gains solved from the flat field: {np.nanmin(g.gain):.3f}..{np.nanmax(g.gain):.3f} "
+    log(f"  LED gains ({g.method}): {np.nanmin(g.gain):.3f}..{np.nanmax(g.gain):.3f} "
         f"(flat residual {g.residual_rms:.3%})")
     rep = checks.repeatability(cs, pd)
     warnings += rep["messages"]
@@ -89,41 +114,43 @@ def calibrate(path, model: str = "auto", log=print, kinds: tuple[str, ...] | Non
     selection = None
     par = None
     fitter = None
-    kinds = kinds or ("pinhole", "interpolated")
     if model == "auto":
-        if pd.split is None:
-            raise CalibrationError(f"{cs.root}: --model auto needs at least 2 repeats of every point frame to "
-                                   f"hold some out (this session has 1); choose --model per-pixel or parametric")
-        psi_A = (pd.split[0] * ginv).astype(np.float32)
-        psi_B = (pd.split[1] * ginv).astype(np.float32)
+        sel_c = _sel(cfa[box], good[box])
+        psi_A = crop(pd.split[0]) * ginv
+        psi_B = crop(pd.split[1]) * ginv
         nB = pd.repeats // 2
-        var_B = pd.noise.var(pd.split[1]) / nB * ginv ** 2 * (cfa if onehot else 1)
-        par_A, scores, _ = parametric.fit(psi_A, good, cfa, kinds=kinds, log=log)
-        pred = parametric.render(par_A, cs.views, cfa)
-        selection = select.held_out(psi_A, psi_B, pred, var_B, sel)
-        selection["parametric_kind"] = par_A.kind
+        var_B = pd.noise.var(crop(pd.split[1])) / nB * ginv ** 2 * (cfa[box] if onehot else 1)
+        pred = parametric.render(par_c, cs.views, cfa[box])
+        if scale is not None:
+            pred = pred / np.nan_to_num(scale, nan=1.0)
+        else:
+            pred = pred * np.nan_to_num(par_c.gains / g.gain, nan=0.0)[None, :, :, None, None, :]
+        selection = select.held_out(psi_A, psi_B, pred, var_B, sel_c)
+        selection["parametric_kind"] = par_c.kind
         selection["kind_fit_residuals"] = scores
+        selection["region"] = [[box[0].start, box[0].stop], [box[1].start, box[1].stop]]
         del pred, psi_A, psi_B, var_B
         model_used = selection["choice"]
-        log(f"  held-out residual: per-pixel {selection['per_pixel']:.3%}, parametric ({par_A.kind}) "
+        log(f"  held-out residual: per-pixel {selection['per_pixel']:.3%}, parametric ({par_c.kind}) "
             f"{selection['parametric']:.3%}, noise floor {selection['noise_floor_B']:.3%} -> {model_used}")
         tm["select_s"] = time.time() - t0 - sum(tm.values())
-        par, _, fitter = parametric.fit(psi_pp, good, cfa, kinds=(par_A.kind,), warm=par_A, outer=4, log=log)
     else:
         model_used = model
-        if model == "parametric":
-            par, scores, fitter = parametric.fit(psi_pp, good, cfa, kinds=kinds, log=log)
-    if par is not None:
-        tm["parametric_s"] = time.time() - t0 - sum(tm.values())
     if model_used == "parametric":
+        # 2. Mask and response over the whole sensor at the crop's geometry (gains applied: ψ absolute).
+        resp0 = response.from_flat(ff.per_shot, good, cfa)
+        par, fitter = parametric.fit_full(psi_pp, good, cfa, par_c, response0=resp0, log=log)
+        par.gains = g.gain
+        tm["parametric_s"] = time.time() - t0 - sum(tm.values())
         psi = parametric.render(par, cs.views, cfa)
         psi_std = fitter.std()
         flat_resp = np.where(good, par.response, np.where(ff.dead, 0.0, par.response)).astype(np.float32)
     else:
         psi = psi_pp
         psi_std = np.sqrt(var_pp).astype(np.float32)
-        flat_resp = par.response if par is not None else response.from_flat(ff.per_shot, good, cfa)
+        flat_resp = response.from_flat(ff.per_shot, good, cfa)
         flat_resp = np.where(ff.dead, 0.0, flat_resp).astype(np.float32)
+        par = par_c
     tm["render_s"] = time.time() - t0 - sum(tm.values())
     # consistency with the flat field: Σψ must reproduce it
     pred_flat = psi.sum(axis=(1, 2, 5))
