@@ -75,7 +75,8 @@ class _Op:
         self.n_pix = H * W
 
     def build(self, geometry: om.MaskGeometry, shots=None):
-        """Throughput matrices per shot (optionally only ``shots``): list of (By, Bx, ByT, BxT)."""
+        """Throughput matrices per shot (optionally only ``shots``), all views of an axis stacked:
+        ``(By [U·H, Hm], Bx [V·W, Wm], Byᵀ, Bxᵀ)``."""
         g = geometry
         idx = range(g.n_shots) if shots is None else shots
         out = {}
@@ -83,29 +84,42 @@ class _Op:
             gn = om.MaskGeometry(view_shift=g.view_shift, pitch=g.pitch, offsets=[g.offsets[n]], origin=g.origin)
             (By, Bx), = om.throughput_matrices(self.views, self.shape, self.mask_shape, gn,
                                                interpolated=(self.kind == "interpolated"))
-            out[n] = (By, Bx, [b.t().coalesce() for b in By], [b.t().coalesce() for b in Bx])
+            By, Bx = _vstack(By), _vstack(Bx)
+            out[n] = (By, Bx, By.t().coalesce(), Bx.t().coalesce())
         return out
 
     @staticmethod
     def squared(mats):
         sq = lambda b: torch.sparse_coo_tensor(b.indices(), b.values() ** 2, b.shape, check_invariants=False).coalesce()
-        return {n: tuple([sq(b) for b in lst] for lst in m) for n, m in mats.items()}
+        return {n: tuple(sq(b) for b in m) for n, m in mats.items()}
 
-    def forward_shot(self, m: torch.Tensor, mats_n, scale: torch.Tensor | None) -> torch.Tensor:
-        """``[U, V, K]``: scale · CFA · (B m) at the selected entries for one shot."""
+    @property
+    def gather(self) -> torch.Tensor:
+        """Index ``[U, V, K]`` of every selected entry in the stacked image ``[V·W, U·H·3]``."""
+        if getattr(self, "_gather", None) is None:
+            U, V = self.views
+            H, W = self.shape
+            base = torch.as_tensor(self.w * (U * H * 3) + self.h * 3 + self.c)
+            uu = torch.arange(U)[:, None, None] * (H * 3)
+            vv = torch.arange(V)[None, :, None] * (W * U * H * 3)
+            self._gather = (base[None, None, :] + uu + vv).reshape(-1)
+        return self._gather
+
+    def _stacked(self, m: torch.Tensor, mats_n) -> torch.Tensor:
+        """``B m`` for every view of one shot as ``[V·W, U·H·3]``."""
         By, Bx, _, _ = mats_n
         U, V = self.views
         H, W = self.shape
         Hm, Wm, L = m.shape
-        m2 = m.reshape(Hm, Wm * L)
-        out = torch.empty(U, V, self.K)
-        f = self._factor(scale)
-        for u in range(U):
-            t = torch.sparse.mm(By[u], m2).reshape(H, Wm, L).permute(1, 0, 2).reshape(Wm, H * L)
-            for v in range(V):
-                z = torch.sparse.mm(Bx[v], t).reshape(-1)        # [W, H, 3] flattened
-                out[u, v] = z[self.idx_whc] * (f if f.dim() == 1 else f[u, v])
-        return out
+        t = torch.sparse.mm(By, m.reshape(Hm, Wm * L))                          # [U·H, Wm·3]
+        t = t.reshape(U * H, Wm, L).permute(1, 0, 2).reshape(Wm, U * H * L)     # [Wm, U·H·3]
+        return torch.sparse.mm(Bx, t)                                            # [V·W, U·H·3]
+
+    def forward_shot(self, m: torch.Tensor, mats_n, scale: torch.Tensor | None) -> torch.Tensor:
+        """``[U, V, K]``: scale · CFA · (B m) at the selected entries for one shot."""
+        U, V = self.views
+        z = self._stacked(m, mats_n).reshape(-1)
+        return z[self.gather].reshape(U, V, self.K) * self._factor(scale)
 
     def _factor(self, scale):
         """CFA × scale; ``scale`` is None, per entry ``[K]`` or per view and entry ``[U, V, K]``."""
@@ -121,33 +135,32 @@ class _Op:
         Hm, Wm = self.mask_shape
         f = self._factor(scale)
         acc = torch.zeros(Hm, Wm * 3)
-        for n in sorted(mats):
+        for i, n in enumerate(sorted(mats)):
             _, _, ByT, BxT = mats[n]
-            for u in range(U):
-                t = torch.zeros(Wm, H * 3)
-                for v in range(V):
-                    z = torch.zeros(W * H * 3)
-                    z[self.idx_whc] = res[n, u, v] * (f if f.dim() == 1 else f[u, v])
-                    t += torch.sparse.mm(BxT[v], z.reshape(W, H * 3))
-                t = t.reshape(Wm, H, 3).permute(1, 0, 2).reshape(H, Wm * 3)
-                acc += torch.sparse.mm(ByT[u], t)
+            z = torch.zeros(V * W * U * H * 3)
+            z[self.gather] = (res[i] * f).reshape(-1)
+            t = torch.sparse.mm(BxT, z.reshape(V * W, U * H * 3))                # [Wm, U·H·3]
+            t = t.reshape(Wm, U * H, 3).permute(1, 0, 2).reshape(U * H, Wm * 3)
+            acc += torch.sparse.mm(ByT, t)
         return acc.reshape(Hm, Wm, 3)
 
     def render_full(self, m: torch.Tensor, mats, scale_img: np.ndarray, cfa: np.ndarray) -> np.ndarray:
         """Dense ``[N, U, V, H, W, 3]`` (used for the uncertainty map: with squared matrices)."""
         U, V = self.views
         H, W = self.shape
-        Hm, Wm, L = m.shape
-        m2 = m.reshape(Hm, Wm * L)
         out = np.zeros((len(mats), U, V, H, W, 3), np.float32)
         for i, n in enumerate(sorted(mats)):
-            By, Bx, _, _ = mats[n]
-            for u in range(U):
-                t = torch.sparse.mm(By[u], m2).reshape(H, Wm, L).permute(1, 0, 2).reshape(Wm, H * L)
-                for v in range(V):
-                    z = torch.sparse.mm(Bx[v], t).reshape(W, H, L).permute(1, 0, 2).numpy()
-                    out[i, u, v] = z * cfa * scale_img[..., None]
+            z = self._stacked(m, mats[n]).reshape(V, W, U, H, 3).permute(2, 0, 3, 1, 4).numpy()
+            out[i] = z * (cfa * scale_img[..., None])
         return out
+
+
+def _vstack(mats: list[torch.Tensor]) -> torch.Tensor:
+    """Stack sparse ``[h, w]`` matrices vertically into ``[len·h, w]``."""
+    h, w = mats[0].shape
+    idx = torch.cat([b.indices() + torch.tensor([[j * h], [0]]) for j, b in enumerate(mats)], 1)
+    val = torch.cat([b.values() for b in mats])
+    return torch.sparse_coo_tensor(idx, val, (len(mats) * h, w), check_invariants=False).coalesce()
 
 
 def _compact(op: _Op, psi: np.ndarray) -> torch.Tensor:
@@ -423,12 +436,15 @@ class ParametricFitter:
 
     def fit(self, init: om.MaskGeometry, outer: int = 6, registration: dict | None = None,
             mask0: np.ndarray | None = None, response0: np.ndarray | None = None, first_iters: int = 40,
-            inner: int = 15, polish: int = 0) -> ParametricModel:
+            inner: int = 15, polish: int = 0, gains0: np.ndarray | None = None,
+            history0: list | None = None) -> ParametricModel:
         """Alternate mask / gains / response with Levenberg–Marquardt geometry steps (``outer`` of them),
         then ``polish`` more mask / gains / response rounds at the final geometry."""
         self._setup(init)
         if response0 is not None:
             self.r = torch.as_tensor(response0.ravel(), dtype=torch.float32)
+        if gains0 is not None and self.fit_gains:
+            self.k = torch.as_tensor(gains0, dtype=torch.float32)
         mats = self.op.build(self.geometry)
         m = None
         if mask0 is not None and tuple(mask0.shape[:2]) == tuple(self.mask_shape):
@@ -458,7 +474,8 @@ class ParametricFitter:
         self.m = m
         return ParametricModel(kind=self.kind, geometry=self.geometry, mask=m.numpy(),
                                response=self.r.numpy().reshape(self.shape), residual_rms=math.sqrt(c / D2),
-                               registration=registration or {}, history=[math.sqrt(h / D2) for h in hist],
+                               registration=registration or {},
+                               history=list(history0 or []) + [math.sqrt(h / D2) for h in hist],
                                gains=self.k.numpy().copy() if self.fit_gains else None)
 
     def std(self) -> np.ndarray:
@@ -493,7 +510,7 @@ def initial_geometry(psi: np.ndarray, good: np.ndarray, cfa_tile: np.ndarray | N
     return geom, info
 
 
-def crop_box(shape: tuple[int, int], size: tuple[int, int] = (128, 160)) -> tuple[slice, slice]:
+def crop_box(shape: tuple[int, int], size: tuple[int, int] = (96, 128)) -> tuple[slice, slice]:
     """The central region (even start, so the CFA phase is kept) where geometry and gains are fitted.
 
     The geometry (γ, o_n) and the LED gains are global: a crop of a few 10⁴ pixels pins them far
@@ -518,18 +535,29 @@ def fit(psi: np.ndarray, good: np.ndarray, cfa: np.ndarray, kinds=("pinhole", "i
         init, reg_info = initial_geometry(psi, good, tile)
         log(f"  registration: view shift {init.view_shift}, offsets {init.offsets}")
     best, scores, best_f = None, {}, None
+    # with several kinds, a short fit of each (``screen`` geometry steps) picks the kind; the winner goes on
+    screen = outer if len(kinds) == 1 else min(2, outer)
     for kind in kinds:
         f = ParametricFitter(psi, good, cfa, kind=kind, log=log, fit_gains=fit_gains)
         if warm is not None and warm.kind == kind:
             g = om.MaskGeometry(view_shift=warm.geometry.view_shift, pitch=warm.geometry.pitch,
                                 offsets=warm.geometry.offsets)
-            mdl = f.fit(g, outer=outer, registration=reg_info or warm.registration,
-                        response0=warm.response if warm.response.shape == f.shape else None, polish=polish)
+            mdl = f.fit(g, outer=screen, registration=reg_info or warm.registration,
+                        response0=warm.response if warm.response.shape == f.shape else None,
+                        polish=polish if screen == outer else 0)
         else:
-            mdl = f.fit(init, outer=outer, registration=reg_info, polish=polish)
+            mdl = f.fit(init, outer=screen, registration=reg_info, polish=polish if screen == outer else 0)
         scores[kind] = mdl.residual_rms
         if best is None or mdl.residual_rms < best.residual_rms:
             best, best_f = mdl, f
+    if screen < outer:
+        f = ParametricFitter(psi, good, cfa, kind=best.kind, log=log, fit_gains=fit_gains)
+        g = om.MaskGeometry(view_shift=best.geometry.view_shift, pitch=best.geometry.pitch,
+                            offsets=best.geometry.offsets)
+        best = f.fit(g, outer=outer - screen, registration=best.registration, mask0=best.mask,
+                     response0=best.response, gains0=best.gains, polish=polish, history0=best.history)
+        best_f = f
+        scores[best.kind] = best.residual_rms
     return best, scores, best_f
 
 
