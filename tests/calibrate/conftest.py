@@ -23,6 +23,7 @@ def make_sessions(root, model="pinhole", seed=3, repeats=3, n_shots=2, bench_pat
                              rig.camera, rig.stage, rig.light, rig.mapping, progress=False, cover=rig.cover,
                              on_frame=rig.on_frame).root
         out["truth"] = rig.bench.truth_calibration(rig.truth_offsets()[0])
+        out["led_gain"] = rig.bench.led_gain.copy()
         if shots:
             rig.bench.covered = False
             z = rig.bench.mask_zero_um

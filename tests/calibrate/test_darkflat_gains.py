@@ -81,3 +81,25 @@ def test_flat_never_on_is_refused(tmp_path):
     d = darkflat.master_dark(cs)
     with pytest.raises(SessionError, match="flat panel never switched on"):
         darkflat.flat_field(cs, d, darkflat.hot_pixels(d))
+
+
+def test_led_gains_through_the_shared_mask_on_interpolated_optics(tmp_path):
+    """Smooth (interpolated) optics: neighbouring views' ψ are nearly collinear, so the flat field alone
+    cannot separate their gains; the point frames through the shared mask can (issue 6)."""
+    from calibrate.gains import solve_gains
+    from calibrate.pipeline import calibrate
+    from tests.calibrate.conftest import make_sessions, rel_err
+
+    s = make_sessions(tmp_path, model="interpolated", shots=False, repeats=2, n_shots=2)
+    cal, summ = calibrate(s["cal"], model="per-pixel", log=lambda *a: None)
+    err = np.sqrt(np.nanmean((summ.gains.gain / s["led_gain"] - 1) ** 2))
+    assert err < 0.01, err
+    assert "shared mask" in summ.gains.method
+    # the flat-only solve on the same data is far worse (that is why it is not used)
+    P = summ.psi_pp * summ.gains.gain[None, :, :, None, None, :]
+    flat = summ.flat_measured
+    good = ~cal.bad_pixels
+    g_flat = solve_gains(P, None, flat, good, [0, 1, 2]).gain
+    assert np.sqrt(np.nanmean((g_flat / s["led_gain"] - 1) ** 2)) > 3 * err
+    truth = s["truth"]
+    assert rel_err(cal.psi, truth, cal.bad_pixels | truth.bad_pixels) < 0.04
