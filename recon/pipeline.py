@@ -27,6 +27,19 @@ class Inputs:
     meta: dict = field(default_factory=dict)
 
 
+def training_scale(psi: np.ndarray, exposure_scale: np.ndarray) -> float:
+    """The factor that gives ψ the mean light throughput of the training distribution.
+
+    Training draws ψ = U(0, 1) × Bayer CFA: per pixel and shot Σ_{u,v,c} ψ has mean U·V/2.
+    ``psi [N, U, V, H, W, 3]``; ``exposure_scale [N]`` multiplies each shot's ψ.
+    """
+    U, V = psi.shape[1:3]
+    mean_sum = float(np.mean(psi.sum(axis=(1, 2, 5)).mean(axis=(1, 2)) * exposure_scale))
+    if not mean_sum > 0:
+        raise calib_io.CalibrationError("the calibration's psi is zero everywhere")
+    return (U * V / 2) / mean_sum
+
+
 def load_inputs(session_dir: str | Path, calibration_path: str | Path) -> Inputs:
     """Read shots and ψ; refuse a calibration whose N, sensor geometry or CFA differs."""
     session = Session.open(session_dir)
@@ -46,9 +59,15 @@ def load_inputs(session_dir: str | Path, calibration_path: str | Path) -> Inputs
         firsts = [next(r for r in recs if r.shot == n) for n in range(n_shots)]
     else:
         shots, firsts = session.shots()
-    # ψ refers to the calibration's exposure; a shot at exposure t sees t / t_cal times more light
-    scale = np.array([f.exposure / cal.exposure for f in firsts], np.float32)
-    psi = cal.psi * scale[:, None, None, None, None, None]
+    # ψ refers to the calibration's exposure and gain; a shot at exposure t and gain g records
+    # (t·g) / (t_cal·g_cal) times the signal
+    cal_gain = float(cal.meta.get("gain", 1.0))
+    scale = np.array([f.exposure * f.gain / (cal.exposure * cal_gain) for f in firsts], np.float32)
+    # I = ΨL is unchanged by scaling I and Ψ together; the networks were trained on ψ of a given
+    # scale (U(0, 1) × Bayer), so bring the camera's ψ to that scale.
+    s = training_scale(cal.psi, scale)
+    psi = cal.psi * (scale * s)[:, None, None, None, None, None]
+    shots = shots * s
     bad = cal.bad_pixels
     if bad.any():
         psi = psi.copy()
@@ -56,7 +75,7 @@ def load_inputs(session_dir: str | Path, calibration_path: str | Path) -> Inputs
         shots = shots.copy()
         shots[:, bad] = 0.0
     meta = {"session": str(session_dir), "calibration": str(calibration_path), "n_shots": n_shots,
-            "exposure_scale": scale.tolist(), "bad_pixels": int(bad.sum())}
+            "exposure_scale": scale.tolist(), "training_scale": s, "bad_pixels": int(bad.sum())}
     return Inputs(shots=shots, psi=psi, meta=meta)
 
 

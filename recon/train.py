@@ -127,7 +127,38 @@ def load_config(path: str | Path | None, overrides: list[str] = ()) -> TrainConf
     for sec, cls in sections.items():
         vals = {k: _coerce(cls, k, v) for k, v in raw.get(sec, {}).items()}
         built[sec] = cls(**vals)
-    return TrainConfig(**built)
+    cfg = TrainConfig(**built)
+    validate(cfg)
+    return cfg
+
+
+def validate(cfg: TrainConfig) -> None:
+    """Refuse settings that would only fail later, inside the training loop."""
+    from optics import noise
+    from optics.cfa import make as make_cfa
+    from optics.modulation import CCM_MODELS
+    from recon.priors import PRIORS
+    from recon.unrolled import DATA_STEPS
+
+    m, d = cfg.model, cfg.data
+    checks = [
+        (m.prior in PRIORS, f"unknown prior {m.prior!r}; expected one of {', '.join(PRIORS)}"),
+        (m.data_step in DATA_STEPS, f"unknown data step {m.data_step!r}; expected one of {', '.join(DATA_STEPS)}"),
+        (m.iterations >= 1 and m.features >= 1, "model.iterations and model.features must be >= 1"),
+        (d.ccm in CCM_MODELS, f"unknown CCM model {d.ccm!r}; expected one of {', '.join(CCM_MODELS)}"),
+        (bool(d.n_shots) and all(n >= 1 for n in d.n_shots), "data.n_shots must list shot counts >= 1"),
+        (0.0 <= d.synthetic_share <= 1.0, "data.synthetic_share must be in [0, 1]"),
+        (d.patch >= 8 and d.batch >= 1, "data.patch must be >= 8 and data.batch >= 1"),
+        (cfg.run.steps >= 1, "run.steps must be >= 1"),
+    ]
+    for ok, msg in checks:
+        if not ok:
+            raise ConfigError(msg)
+    try:
+        noise.parse(d.noise)
+        make_cfa(d.cfa, (2, 2))
+    except ValueError as e:
+        raise ConfigError(str(e)) from None
 
 
 # ---------------------------------------------------------------------------------------------
@@ -317,7 +348,8 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, init: s
                 raise FloatingPointError(f"loss became {running[-1]} at step {state['step']}")
             val = ""
             s = state["step"]
-            if validator and (s % cfg.run.val_every == 0 or s == cfg.run.steps):
+            val_due = bool(cfg.run.val) and (s % cfg.run.val_every == 0 or s == cfg.run.steps)
+            if validator and val_due:
                 val = f"{validator(model, device):.3f}"
                 if bar:
                     bar.write(f"step {s}: validation PSNR {val} dB on {validator.name}")
@@ -326,7 +358,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, init: s
                 with log_path.open("a") as f:
                     f.write(f"{s},{state['hours']:.5f},{np.mean(running):.6f},{lr:g},{val}\n")
                 running = []
-            if s % cfg.run.ckpt_every == 0 or s == cfg.run.steps or val:
+            if s % cfg.run.ckpt_every == 0 or s == cfg.run.steps or val_due:   # same on every rank
                 _checkpoint(cfg, out, model, opt, state, sampler, gen, rank, world)
     except KeyboardInterrupt:
         if bar:
@@ -338,6 +370,9 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, init: s
             bar.close()
     if world > 1:
         import torch.distributed as dist
+        if rank != 0:   # replicas' final weights, so that a run can be checked to be in sync
+            save_model(out / f"model_rank{rank}", model, {"steps": state["step"], "rank": rank})
+        dist.barrier()
         dist.destroy_process_group()
     return out
 

@@ -1,0 +1,96 @@
+import os
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+from safetensors.torch import load_file
+
+from lfcam.cli import main
+from recon.train import ConfigError, load_config
+
+TINY = """
+[model]
+iterations = 2
+features = 8
+[data]
+synthetic_share = 1.0
+patch = 16
+batch = 2
+n_shots = [1, 2]
+[optim]
+decay_at = [3]
+[run]
+steps = {steps}
+val = "dead-leaves:5:24x24"
+val_every = 2
+ckpt_every = 2
+out = "{out}"
+"""
+
+
+def _cfg(tmp_path, out, steps=4):
+    p = tmp_path / f"{out}.toml"
+    p.write_text(TINY.format(steps=steps, out=str(tmp_path / out)))
+    return p
+
+
+def _weights(path):
+    return load_file(str(path))
+
+
+def test_resume_continues_exactly(tmp_path):
+    assert main(["train", str(_cfg(tmp_path, "a")), "--no-progress"]) == 0
+    assert main(["train", str(_cfg(tmp_path, "b")), "--steps", "2", "--no-progress"]) == 0
+    assert main(["train", str(_cfg(tmp_path, "b")), "--resume", "--no-progress"]) == 0
+    wa = _weights(tmp_path / "a" / "model.safetensors")
+    wb = _weights(tmp_path / "b" / "model.safetensors")
+    assert wa.keys() == wb.keys()
+    for k in wa:
+        assert torch.equal(wa[k], wb[k]), k
+    log = (tmp_path / "b" / "log.csv").read_text().splitlines()
+    assert log[0] == "step,hours,loss,lr,val_psnr"
+    rows = [r.split(",") for r in log[1:]]
+    assert [r[0] for r in rows if r[4]] == ["2", "4"]       # validation every 2 steps, across the resume
+    assert float(rows[-1][3]) == pytest.approx(1e-4)          # lr decayed at step 3
+    assert (tmp_path / "b" / "curves.png").stat().st_size > 1000
+
+
+def test_refuses_to_overwrite_and_reports_bad_config(tmp_path, capsys):
+    cfg = _cfg(tmp_path, "c", steps=1)
+    assert main(["train", str(cfg), "--no-progress"]) == 0
+    assert main(["train", str(cfg), "--no-progress"]) == 2
+    assert "pass --resume" in capsys.readouterr().err
+    with pytest.raises(ConfigError, match="unknown setting"):
+        load_config(cfg, ["model.width=3"])
+    with pytest.raises(ConfigError, match="no such config"):
+        load_config(tmp_path / "none.toml")
+    assert main(["train", str(cfg), "--set", "model.prior=\"fancy\"", "--out", str(tmp_path / "d"),
+                 "--no-progress"]) == 2
+    assert "unknown prior" in capsys.readouterr().err
+
+
+def _free_port():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_two_process_data_parallel_ends_with_identical_weights(tmp_path):
+    cfg = _cfg(tmp_path, "ddp", steps=3)
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_addr", "127.0.0.1",
+           "--master_port", str(_free_port()), "-m", "lfcam", "train", str(cfg), "--no-progress"]
+    r = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300, cwd=Path(__file__).parents[2])
+    assert r.returncode == 0, r.stderr[-2000:]
+    w0 = _weights(tmp_path / "ddp" / "model.safetensors")
+    w1 = _weights(tmp_path / "ddp" / "model_rank1.safetensors")
+    for k in w0:
+        assert torch.equal(w0[k], w1[k]), k
+    # and training moved the weights away from their initial values
+    torch.manual_seed(0)
+    from recon.unrolled import ModelConfig, UnrolledHQS
+    init = UnrolledHQS(ModelConfig(iterations=2, features=8)).state_dict()
+    assert any(not torch.equal(init[k], w0[k]) for k in w0)
