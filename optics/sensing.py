@@ -85,10 +85,25 @@ class SensingOperator:
         return torch.einsum("bnchw,bnhw->bchw", self.psi, I)
 
     def gram(self) -> torch.Tensor:
-        """Per-pixel Gram matrix G = ΨΨᵀ ``[B, N, N, H, W]`` (cached: ψ is fixed over iterations)."""
+        """Per-pixel Gram matrix G = ΨΨᵀ ``[B, N, N, H, W]`` (cached: ψ is fixed over iterations).
+
+        Computed in pixel blocks, one symmetric pair (n, m) at a time (a plain einsum here
+        is ~20× slower on CPU: it permutes ψ into a batched matmul of tiny matrices).
+        """
         if self._gram is None:
-            p = self.psi
-            self._gram = torch.einsum("bnchw,bmchw->bnmhw", p, p)
+            B, N, C, H, W = self.psi.shape
+            P = H * W
+            q = self.psi.reshape(B, N, C, P)
+            rows = []
+            for s in range(0, P, self.block):
+                b = q[..., s:s + self.block]
+                pair = {}
+                for n in range(N):
+                    for m in range(n, N):
+                        pair[n, m] = (b[:, n] * b[:, m]).sum(1)
+                rows.append(torch.stack([torch.stack([pair[min(n, m), max(n, m)] for m in range(N)], 1)
+                                         for n in range(N)], 1))
+            self._gram = torch.cat(rows, -1).reshape(B, N, N, H, W)
         return self._gram
 
     def data_step(self, V: torch.Tensor, I: torch.Tensor, mu) -> torch.Tensor:

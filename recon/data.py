@@ -32,7 +32,7 @@ class DataConfig:
     cfa: str = "RGGB"
     noise: str = "none"
     gamma_range: tuple[float, float] = (0.6, 1.0)
-    disparity_sigma: float = 0.5
+    disparity_sigma: float = 0.4
     disparity_max: float = 1.5
 
 

@@ -21,7 +21,7 @@ import numpy as np
 class DeadLeavesConfig:
     """Parameters of the generator. Lengths in pixels, disparity in pixels per view."""
 
-    disparity_sigma: float = 0.5          # d ~ N(0, σ) ...
+    disparity_sigma: float = 0.4          # d ~ N(0, σ) ...
     disparity_max: float = 1.5            # ... clipped to [−max, max]
     r_min: float = 2.0
     r_max_fraction: float = 0.35          # r_max = fraction × min(H, W)
