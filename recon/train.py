@@ -299,6 +299,8 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, init: s
         if not ckpt.exists():
             raise ConfigError(f"--resume: no checkpoint at {ckpt}")
         state = load_checkpoint(ckpt, model, opt)
+        if rank == 0:
+            _truncate_log(log_path, state["step"])
         rngs = state["rng"][rank] if rank < len(state["rng"]) else state["rng"][0]
         sampler.set_state(rngs["sampler"])
         gen.set_state(_unb64(rngs["gen"]))
@@ -375,6 +377,18 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, init: s
         dist.barrier()
         dist.destroy_process_group()
     return out
+
+
+def _truncate_log(log_path: Path, step: int) -> None:
+    """Drop log rows written after the checkpoint (a run killed between checkpoints), so that a
+    resumed run's log stays in step order."""
+    if not log_path.exists():
+        return
+    lines = log_path.read_text().splitlines()
+    keep = [lines[0]] + [ln for ln in lines[1:] if ln and int(ln.split(",", 1)[0]) <= step]
+    if len(keep) != len(lines):
+        with atomic_path(log_path, suffix=".csv") as tmp:
+            tmp.write_text("\n".join(keep) + "\n")
 
 
 def _checkpoint(cfg, out, model, opt, state, sampler, gen, rank, world):

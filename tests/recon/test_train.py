@@ -44,6 +44,8 @@ def _weights(path):
 def test_resume_continues_exactly(tmp_path):
     assert main(["train", str(_cfg(tmp_path, "a")), "--no-progress"]) == 0
     assert main(["train", str(_cfg(tmp_path, "b")), "--steps", "2", "--no-progress"]) == 0
+    with (tmp_path / "b" / "log.csv").open("a") as f:   # a row logged after the last checkpoint
+        f.write("3,0.1,0.5,0.001,\n")
     assert main(["train", str(_cfg(tmp_path, "b")), "--resume", "--no-progress"]) == 0
     wa = _weights(tmp_path / "a" / "model.safetensors")
     wb = _weights(tmp_path / "b" / "model.safetensors")
@@ -53,6 +55,7 @@ def test_resume_continues_exactly(tmp_path):
     log = (tmp_path / "b" / "log.csv").read_text().splitlines()
     assert log[0] == "step,hours,loss,lr,val_psnr"
     rows = [r.split(",") for r in log[1:]]
+    assert [int(r[0]) for r in rows] == sorted(int(r[0]) for r in rows)   # resumed log stays in order
     assert [r[0] for r in rows if r[4]] == ["2", "4"]       # validation every 2 steps, across the resume
     assert float(rows[-1][3]) == pytest.approx(1e-4)          # lr decayed at step 3
     assert (tmp_path / "b" / "curves.png").stat().st_size > 1000
