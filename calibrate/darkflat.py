@@ -1,6 +1,16 @@
 """Dark and flat-field arithmetic, and bad pixels.
 
-* Master dark: the per-pixel mean of the dark frames (DN, black level included), per exposure
+* Zero clipping (Eq. 36 clips the electrons at 0, before the read-out offset): where about half of
+  a dark frame's samples sit exactly at the sub-lattice's minimum DN, the sensor clips at that level.
+  A clipped sample then stands for "read noise below the clip", and is replaced by the conditional
+  mean of a zero-mean Gaussian below zero, ``clip − σ·√(2/π)`` (σ from the unclipped half of the
+  darks: ``E[y²] = σ²/2``), in *every* frame before it is averaged or subtracted (:meth:`DarkModel.declip`).
+  Without this the dark mean is ``clip + σ/√(2π)`` (≈ 0.4 σ_rd above the black level) while a
+  well-lit pixel is not clipped at all, so plain dark subtraction takes ≈ 0.4 σ_rd too much from
+  every lit pixel (measured on the sim bench: −0.004 per second of exposure in ψ units at 0.2 s, 0.4–5 %
+  of ψ, the largest systematic error of the calibration). With the substitution the bias is
+  ≤ 0.045 σ at any signal level (exact at 0 and for signals ≫ σ).
+* Master dark: the per-pixel mean of the (declipped) dark frames (DN, black level included), per exposure
   time. A frame at an exposure with no dark of its own gets the dark interpolated linearly in
   exposure (offset + dark current · t) from the darks there are; with darks at one exposure only,
   that dark serves every exposure; with no dark frame at all, the black level.
@@ -31,6 +41,20 @@ class DarkModel:
     black: float
     by_exposure: dict[float, np.ndarray] = field(default_factory=dict)
     temporal_std: np.ndarray | None = None
+    clip_level: np.ndarray | None = None      # [H, W] DN where the sensor clips (None: no clipping found)
+    clip_fill: np.ndarray | None = None       # [H, W] DN substituted for a clipped sample
+    read_sigma_dn: float | None = None
+
+    def declip(self, dn: np.ndarray) -> np.ndarray:
+        """A frame (DN) with its zero-clipped samples replaced by the conditional mean below the clip."""
+        if self.clip_level is None:
+            return dn
+        dn = np.asarray(dn, np.float64)
+        return np.where(dn <= self.clip_level + 0.5, self.clip_fill, dn)
+
+    def to_json(self) -> dict:
+        return {"zero_clip": self.clip_level is not None,
+                "read_sigma_dn": None if self.read_sigma_dn is None else round(self.read_sigma_dn, 3)}
 
     def at(self, exposure: float) -> np.ndarray | float:
         if not self.by_exposure:
@@ -69,14 +93,43 @@ def master_dark(cs: CalibrationSession) -> DarkModel:
         groups.setdefault(round(float(r.exposure), 12), []).append(r)
     model = DarkModel(black=cs.black)
     stds = []
+    raw = {t: np.stack([s.read_frame(r) for r in recs]).astype(np.float64) for t, recs in groups.items()}
+    if raw:
+        _find_clip(model, raw[min(raw)])
     for t, recs in groups.items():
-        frames = np.stack([s.read_frame(r) for r in recs])
+        frames = model.declip(raw[t])
         model.by_exposure[t] = frames.mean(0)
         if len(recs) > 1:
             stds.append(frames.std(0, ddof=1))
     if stds:
         model.temporal_std = np.sqrt(np.mean(np.square(stds), axis=0))
     return model
+
+
+def _find_clip(model: DarkModel, frames: np.ndarray, min_fraction: float = 0.2) -> None:
+    """Detect zero clipping in dark frames ``[R, H, W]`` per CFA sub-lattice (see the module docstring)."""
+    R, H, W = frames.shape
+    level = np.zeros((H, W))
+    fill = np.zeros((H, W))
+    sig = []
+    for py in range(2):
+        for px in range(2):
+            sub = frames[:, py::2, px::2]
+            if sub.size == 0:
+                continue
+            pix = np.median(sub, 0)
+            typical = pix <= np.median(pix) + 5 * max(_robust_sigma(pix), 1.0)      # not hot
+            v = sub[:, typical]
+            lo = float(v.min())
+            if float((v <= lo + 0.5).mean()) < min_fraction:
+                return                                        # no clipping: plain dark subtraction
+            y = v - lo
+            s = float(np.sqrt(2.0 * (y ** 2).mean()))
+            sig.append(s)
+            level[py::2, px::2] = lo
+            fill[py::2, px::2] = lo - s * np.sqrt(2.0 / np.pi)
+    model.clip_level, model.clip_fill = level, fill
+    model.read_sigma_dn = float(np.mean(sig)) if sig else None
 
 
 def hot_pixels(dark: DarkModel, k: float = 8.0, min_dn: float = 20.0) -> np.ndarray:
@@ -100,7 +153,7 @@ def normalise(cs: CalibrationSession, dn: np.ndarray, rec, dark: DarkModel, leve
     g = float(rec.gain or 1.0)
     if not t > 0:
         raise SessionError(f"{cs.root}/{rec.file}: exposure {t} s is not positive")
-    return (dn - dark.at(t)) / (cs.white - cs.black) / (t * g * level)
+    return (dark.declip(dn) - dark.at(t)) / (cs.white - cs.black) / (t * g * level)
 
 
 def _colour_index(cfa: str, shape: tuple[int, int]) -> np.ndarray:

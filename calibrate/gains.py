@@ -26,11 +26,13 @@ class LedGains:
     std: np.ndarray         # [U, V, 3]
     residual_rms: float     # relative RMS of the flat-field equations
     method: str = "flat field least squares"
+    ramps: dict | None = None   # colour -> [b_u, b_v]: the view ramp of 1/g taken from the flat (relative)
 
     def to_json(self) -> dict:
         return {"gain": np.nan_to_num(self.gain, nan=0.0).round(6).tolist(),
                 "std": np.nan_to_num(self.std, nan=0.0).round(6).tolist(),
-                "flat_residual_rms": self.residual_rms, "method": self.method}
+                "flat_residual_rms": self.residual_rms, "method": self.method,
+                "view_ramps": None if self.ramps is None else {"RGB"[c]: r for c, r in self.ramps.items()}}
 
 
 def solve_gains(P: np.ndarray, P_var: np.ndarray | None, flat: np.ndarray, good: np.ndarray,
@@ -75,32 +77,70 @@ def solve_gains(P: np.ndarray, P_var: np.ndarray | None, flat: np.ndarray, good:
 
 
 def scale_gains(P: np.ndarray, rel: np.ndarray, rel_std: np.ndarray | None, flat: np.ndarray, good: np.ndarray,
-                colours: list[int]) -> tuple[LedGains, np.ndarray]:
-    """Absolute LED gains from relative ones: one scale per colour from the flat field.
+                colours: list[int], ramp: bool = True, ramp_z: float = 2.0) -> tuple[LedGains, np.ndarray]:
+    """Absolute LED gains from relative ones: one scale per colour (and a ramp over the views) from the flat.
 
     ``rel [U, V, 3]`` are the gains up to one factor per colour (from the point frames through the
-    shared mask, :mod:`calibrate.parametric`); the flat gives ``F_n(x) = Σ_λ a_λ Σ_u P_n(x, u, λ)/rel(u, λ)``,
-    len(colours) unknowns, well conditioned whatever the optics. Returns (gains, scale s_λ = 1/a_λ)."""
-    N = P.shape[0]
+    shared mask, :mod:`calibrate.parametric`). The flat gives, with ``1/g(u, λ) = (a_λ + b_λ·u' + c_λ·v')/rel(u, λ)``
+    (u', v' the view coordinates scaled to [−1, 1])::
+
+        F_n(x) = Σ_λ Σ_u (a_λ + b_λ u' + c_λ v') · P_n(x, u, λ) / rel(u, λ)
+
+    — 3 unknowns per colour, well conditioned whatever the optics (the old 75-unknown flat solve is not).
+    The ramp is there because the point frames alone barely fix it: ``m(ξ)·e^{−αξ}``, ``r(x)·e^{αx}``,
+    ``k(u)·e^{αγu}`` leave every point frame unchanged except for a factor ``e^{−α·o_n}`` per stage position,
+    so the crop fit converges slowly along that mode (measured: ±0.5 % gain ramps across the views on the
+    sim bench), while the flat, which weighs every view alike, pins it. Returns (gains, scale s_λ = 1/a_λ)."""
+    N, U, V = P.shape[:3]
     gidx = np.flatnonzero(good.ravel())
-    X = np.stack([(P[..., c] / rel[None, :, :, None, None, c]).sum((1, 2)).reshape(N, -1)[:, gidx].ravel()
-                  for c in colours]).astype(np.float64)                       # [C, M]
+    uu = np.linspace(-1, 1, U) if U > 1 else np.zeros(1)
+    vv = np.linspace(-1, 1, V) if V > 1 else np.zeros(1)
+    bases = [np.ones((U, V))]
+    if ramp:
+        bases += [b for b, J in ((np.broadcast_to(uu[:, None], (U, V)), U), (np.broadcast_to(vv[None, :], (U, V)), V))
+                  if J > 1]
+    cols = []
+    for c in colours:
+        Q = P[..., c] / rel[None, :, :, None, None, c]                       # [N, U, V, H, W]
+        for b in bases:
+            cols.append(np.einsum("nuvhw,uv->nhw", Q, b).reshape(N, -1)[:, gidx].ravel())
+    X = np.stack(cols).astype(np.float64)                                      # [C·nb, M]
     b = flat.reshape(N, -1)[:, gidx].ravel().astype(np.float64)
     AtA = X @ X.T
-    a = np.linalg.solve(AtA, X @ b)
-    if not (a > 0).all():
-        raise CalibrationError("the flat field and the point frames disagree: the scale of psi per colour "
-                               "comes out non-positive")
-    res = b - a @ X
-    s2 = float(res @ res) / max(1, b.size - len(colours))
-    a_std = np.sqrt(np.clip(np.diag(s2 * np.linalg.inv(AtA)), 0, None))
+    coef = np.linalg.solve(AtA, X @ b)
+    nb = len(bases)
+    res = b - coef @ X
+    s2 = float(res @ res) / max(1, b.size - len(coef))
+    cov = s2 * np.linalg.inv(AtA)
     scale = np.full(3, np.nan)
     gain = np.full(rel.shape, np.nan)
     std = np.full(rel.shape, np.nan)
+    ramps = {}
     for i, c in enumerate(colours):
-        scale[c] = 1.0 / a[i]
-        gain[..., c] = rel[..., c] * scale[c]
+        w = coef[i * nb:(i + 1) * nb].copy()
+        C = cov[i * nb:(i + 1) * nb, i * nb:(i + 1) * nb].copy()
+        for j in range(1, nb):
+            # positive-part shrinkage of each ramp coefficient toward 0 (the crop fit's value): kept where the
+            # flat measures it clearly (|b| > ramp_z·σ), dropped below — with smooth (interpolated) optics the
+            # flat's ramp is ≈ 1 % uncertain and the crop fit's own ramp is better than that.
+            shrink = max(0.0, 1.0 - ramp_z ** 2 * C[j, j] / max(w[j] ** 2, 1e-300))
+            w[j] *= shrink
+            C[j, :] *= shrink
+            C[:, j] *= shrink
+        ramps[c] = (w[1:] / w[0]).round(5).tolist()
+        inv = sum(wj * bj for wj, bj in zip(w, bases))                         # [U, V] = rel/g
+        if not (inv > 0).all() or not w[0] > 0:
+            raise CalibrationError("the flat field and the point frames disagree: the scale of psi per colour "
+                                   "comes out non-positive")
+        scale[c] = 1.0 / w[0]
+        gain[..., c] = rel[..., c] / inv
+        # variance of inv(u, v) from the coefficients' covariance
+        Bm = np.stack([bj for bj in bases], -1)                                # [U, V, nb]
+        var_inv = np.einsum("uvi,ij,uvj->uv", Bm, C, Bm)
         rs = rel_std[..., c] / rel[..., c] if rel_std is not None else 0.0
-        std[..., c] = gain[..., c] * np.sqrt(rs ** 2 + (a_std[i] / a[i]) ** 2)
-    return LedGains(gain=gain, std=std, residual_rms=float(np.sqrt((res @ res) / max(b @ b, 1e-300))),
-                    method="point frames through the shared mask (relative) + flat field (scale per colour)"), scale
+        std[..., c] = gain[..., c] * np.sqrt(rs ** 2 + var_inv / inv ** 2)
+    out = LedGains(gain=gain, std=std, residual_rms=float(np.sqrt((res @ res) / max(b @ b, 1e-300))),
+                   method="point frames through the shared mask (relative) + flat field (scale and view ramp "
+                          "per colour)")
+    out.ramps = ramps
+    return out, scale

@@ -121,10 +121,7 @@ def calibrate(path, model: str = "auto", log=print, kinds: tuple[str, ...] | Non
         nB = pd.repeats // 2
         var_B = pd.noise.var(crop(pd.split[1])) / nB * ginv ** 2 * (cfa[box] if onehot else 1)
         pred = parametric.render(par_c, cs.views, cfa[box])
-        if scale is not None:
-            pred = pred / np.nan_to_num(scale, nan=1.0)
-        else:
-            pred = pred * np.nan_to_num(par_c.gains / g.gain, nan=0.0)[None, :, :, None, None, :]
+        pred = pred * np.nan_to_num(par_c.gains / g.gain, nan=0.0)[None, :, :, None, None, :]
         selection = select.held_out(psi_A, psi_B, pred, var_B, sel_c)
         selection["parametric_kind"] = par_c.kind
         selection["kind_fit_residuals"] = scores

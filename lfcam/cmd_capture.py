@@ -59,7 +59,7 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--repeats", type=int, default=2, help="repeats of each flat / point frame (calibration plan)")
     p.add_argument("--darks", type=int, default=None, help="dark frames per exposure (default 2 shots, 4 calibration)")
     p.add_argument("--exposure", type=float, default=None,
-                   help="exposure in s (shots: default 0.05; calibration: of the point shots, default 0.2)")
+                   help="exposure in s (shots: default 0.05; calibration: of the point shots, default 0.5)")
     p.add_argument("--flat-exposure", type=float, default=None, help="flat-field exposure in s (default exposure*2/(U*V))")
     p.add_argument("--gain", type=float, default=1.0, help="camera gain")
     p.add_argument("--views", default="5x5", help="UxV views of the calibration light (default 5x5)")
@@ -97,7 +97,7 @@ def _sim_config(a, manifest: dict | None) -> dict:
 
 
 def _build_plan(a, mapping, views, manifest):
-    from capture.plans import calibration_plan, default_positions_um, plan_from_json, shots_plan
+    from capture.plans import CALIBRATION_EXPOSURE, calibration_plan, default_positions_um, plan_from_json, shots_plan
 
     if manifest is not None:
         return plan_from_json(manifest["plan"])
@@ -113,7 +113,7 @@ def _build_plan(a, mapping, views, manifest):
     try:
         if a.plan == "shots":
             return shots_plan(positions, a.exposure or 0.05, a.frames_per_shot, 2 if a.darks is None else a.darks)
-        return calibration_plan(positions, views, a.exposure or 0.2, a.flat_exposure, a.repeats,
+        return calibration_plan(positions, views, a.exposure or CALIBRATION_EXPOSURE, a.flat_exposure, a.repeats,
                                 4 if a.darks is None else a.darks)
     except ValueError as e:
         raise UserError(str(e)) from None

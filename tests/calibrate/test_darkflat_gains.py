@@ -103,3 +103,37 @@ def test_led_gains_through_the_shared_mask_on_interpolated_optics(tmp_path):
     assert np.sqrt(np.nanmean((g_flat / s["led_gain"] - 1) ** 2)) > 3 * err
     truth = s["truth"]
     assert rel_err(cal.psi, truth, cal.bad_pixels | truth.bad_pixels) < 0.04
+
+
+def test_zero_clipped_read_noise_is_not_subtracted_from_lit_pixels(pinhole_bench):
+    """Eq. 36 clips electrons at 0: a dark frame sits ≈ 0.4 σ_rd above black while a lit pixel does not.
+    The declipped dark removes that bias from the point frames (it was −0.004 per s, 1 % of ψ)."""
+    from calibrate import darkflat, pointsource
+    from calibrate.frames import CalibrationSession
+    from lfio.session import Session
+
+    cs = CalibrationSession(Session.open(pinhole_bench["cal"]))
+    dark = darkflat.master_dark(cs)
+    assert dark.clip_level is not None and 20 < dark.read_sigma_dn < 45      # 40 e⁻ = 32.8 DN
+    bad = darkflat.hot_pixels(dark) | pinhole_bench["truth"].bad_pixels
+    pd = pointsource.load_points(cs, dark, bad)
+    true_P = pinhole_bench["truth"].psi * pinhole_bench["led_gain"][None, :, :, None, None, :]
+    sel = (true_P > 0) & ~bad[None, None, None, :, :, None]
+    bias = float((pd.mean[sel] - true_P[sel]).mean() / true_P[sel].mean())
+    assert abs(bias) < 1e-3, bias
+    # the plain mean of the darks sits σ/√(2π) above the declipped one (which is at black): what plain
+    # subtraction would take from every lit pixel
+    raw = np.stack([cs.session.read_frame(r) for r in cs.darks if abs(r.exposure - cs.points[0].exposure) < 1e-9])
+    excess = float(np.median(raw.mean(0) - dark.at(cs.points[0].exposure)))
+    assert 0.9 < excess / (dark.read_sigma_dn / np.sqrt(2 * np.pi)) < 1.1
+
+
+def test_no_declip_without_clipping():
+    from calibrate.darkflat import DarkModel, _find_clip
+
+    rng = np.random.default_rng(0)
+    frames = 600 + 30 * rng.standard_normal((4, 32, 32))        # a pedestal: read noise is kept, not clipped
+    m = DarkModel(black=512.0)
+    _find_clip(m, np.round(frames))
+    assert m.clip_level is None
+    assert np.array_equal(m.declip(frames[0]), frames[0])

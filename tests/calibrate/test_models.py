@@ -34,7 +34,8 @@ def test_auto_picks_per_pixel_for_per_pixel_defects(tmp_path):
         import torch
         bench.psi_mask = lambda off: orig(off) * torch.from_numpy(np.clip(d, 0.2, None))
 
-    s = make_sessions(tmp_path, model="pinhole", bench_patch=defects, shots=False, led_radiance=3.0)
+    s = make_sessions(tmp_path, model="pinhole", bench_patch=defects, shots=False, led_radiance=3.0,
+                       exposure=0.2)     # 3× brighter LEDs: the default 0.5 s would saturate
     cal, summ = calibrate(s["cal"], model="auto", log=lambda *a: None)
     assert summ.model == "per-pixel"
     assert summ.selection["per_pixel"] < summ.selection["parametric"]
