@@ -1,0 +1,87 @@
+"""Ship trained runs as the package's models, each with a model card.
+
+    .venv/bin/python scripts/ship_models.py [--val ../shared/data/lightfields/val/Begonia]
+
+For each (shipped name, run folder, N): copies runs/RUN/model.{safetensors,json} to
+recon/weights/NAME.*, measures the validation PSNR on the whole light field (noiseless,
+independent ψ, seed 0, Bayer RGGB — the quality-bar protocol) and writes docs/models/NAME.md.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import platform
+import shutil
+import time
+from pathlib import Path
+
+import torch
+
+from recon.models import WEIGHTS_DIR, load_model
+from recon.train import Validator
+
+SHIPS = [  # shipped name, run, N it is validated at
+    ("cf-hqs-n1", "cf-hqs-n1", 1),
+    ("cf-hqs-n2", "cf-hqs-n23", 2),
+    ("cf-hqs-n3", "cf-hqs-n23", 3),
+    ("ss-hqs-n1", "ss-hqs-n1", 1),
+]
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--val", default="../shared/data/lightfields/val/Begonia")
+    ap.add_argument("--only", nargs="*", help="shipped names to (re)ship")
+    a = ap.parse_args()
+    torch.set_num_threads(1)
+    WEIGHTS_DIR.mkdir(exist_ok=True)
+    Path("docs/models").mkdir(parents=True, exist_ok=True)
+    for name, run, n in SHIPS:
+        if a.only and name not in a.only:
+            continue
+        src = Path("runs") / run
+        if not (src / "model.safetensors").is_file():
+            print(f"{name}: no trained run in {src}, skipped")
+            continue
+        model = load_model(src / "model.safetensors")
+        meta = json.loads((src / "model.json").read_text())
+        card = meta["card"]
+        t = time.time()
+        val = Validator(a.val, n, 0, tuple(model.config.views), card.get("cfa", "RGGB"))(model, "cpu")
+        val_s = time.time() - t
+        shutil.copy(src / "model.safetensors", WEIGHTS_DIR / f"{name}.safetensors")
+        meta["card"] = dict(card, shipped_as=name, validated_n_shots=n, val_psnr_begonia=round(val, 3))
+        (WEIGHTS_DIR / f"{name}.json").write_text(json.dumps(meta, indent=2))
+        cfg = model.config
+        params = sum(p.numel() for p in model.parameters())
+        gflop = model.flops_per_pixel() * 376 * 541 / 1e9
+        vals = [r for r in csv.DictReader((src / "log.csv").open()) if r["val_psnr"]]
+        curve = "\n".join(f"| {r['step']} | {float(r['hours']):.2f} | {float(r['val_psnr']):.2f} |" for r in vals)
+        (Path("docs/models") / f"{name}.md").write_text(f"""# Model card: {name}
+
+| | |
+|---|---|
+| method | {cfg.method.upper()} ({cfg.data_step} data step), K = {cfg.iterations} iterations, prior `{cfg.prior}` F = {cfg.features}, {cfg.layers} layers |
+| parameters | {params:,} |
+| inference cost | {gflop:.0f} GFLOP per 376×541 light field (convolutions) |
+| trained for | N = {card.get('n_shots')} shot(s), `{card.get('ccm')}` ψ, CFA {card.get('cfa')}, noise {card.get('noise')} |
+| data | {', '.join(card.get('train', []))} (5 real light fields, central 5×5 views) + dead leaves, share {card.get('synthetic_share')} |
+| steps | {card.get('steps')} (batch 8, 48×48 patches) |
+| wall time | {card.get('hours'):.2f} h of training |
+| hardware | one CPU thread ({platform.processor() or platform.machine()}), sharing a 2-core machine |
+| recipe | configs/{run}.toml (L1, Adam β = (0.9, 0.98), ε = 1e-5, gradient values clipped to ±1, lr 1e-3) |
+| **validation PSNR** | **{val:.2f} dB** on Begonia (whole 5×5 light field, no crop, noiseless, independent ψ seed 0, N = {n}) |
+
+Measured by `scripts/ship_models.py` ({val_s:.0f} s); rerun with `lfcam train configs/{run}.toml --resume`
+to train further. Validation during training (N = {card.get('n_shots')}{' drawn per batch; logged at the run''s val_shots' if len(card.get('n_shots') or []) > 1 else ''}):
+
+| step | hours | val PSNR (dB) |
+|---|---|---|
+{curve}
+""")
+        print(f"{name}: {val:.2f} dB at N = {n} ({card.get('steps')} steps, {card.get('hours'):.2f} h) -> recon/weights/{name}.safetensors")
+
+
+if __name__ == "__main__":
+    main()
