@@ -121,3 +121,27 @@ def check_matches(cal: Calibration, n_shots: int, shape: tuple[int, int], cfa: s
                                f"but the session's frames are {shape[0]}x{shape[1]}")
     if cal.cfa.upper() != cfa.upper():
         raise CalibrationError(f"{where}: calibrated with CFA {cal.cfa} but the session's sensor is {cfa}")
+
+
+def check_session_geometry(cal: Calibration, mask_id: str, shot_offsets_px: list, tolerance_px: float = 0.5,
+                           where: str = "calibration") -> None:
+    """Refuse a calibration made with another mask, or at other stage positions than the shots.
+
+    ``shot_offsets_px``: per shot n, the mask offset ``[row, col]`` (mask pixels) the session
+    recorded, or None where it recorded none. Checks only what both sides recorded.
+    """
+    cal_id = cal.meta.get("mask_id") or ""
+    if cal_id and mask_id and cal_id != mask_id:
+        raise CalibrationError(f"{where}: made with mask {cal_id!r} but the session used mask {mask_id!r}")
+    positions = cal.meta.get("stage_positions") or []
+    for n, got in enumerate(shot_offsets_px):
+        if got is None or n >= len(positions) or not isinstance(positions[n], dict):
+            continue
+        want = positions[n].get("mask_px")
+        if want is None:
+            continue
+        d = max(abs(float(a) - float(b)) for a, b in zip(got, want))
+        if d > tolerance_px:
+            raise CalibrationError(
+                f"{where}: shot {n} was taken at mask offset ({got[0]:.2f}, {got[1]:.2f}) px but the calibration's "
+                f"shot {n} is at ({want[0]:.2f}, {want[1]:.2f}) px: recalibrate at the session's stage positions")

@@ -49,6 +49,9 @@ def load_inputs(session_dir: str | Path, calibration_path: str | Path) -> Inputs
     if n_shots == 0:
         raise SessionError(f"{session_dir}: the session has no shot frames")
     calib_io.check_matches(cal, n_shots, tuple(sensor.shape), sensor.cfa, where=str(calibration_path))
+    recs = session.by_role("shot")
+    offsets = [next(((r.stage or {}).get("mask_px") for r in recs if r.shot == n), None) for n in range(n_shots)]
+    calib_io.check_session_geometry(cal, session.manifest.get("mask_id", ""), offsets, where=str(calibration_path))
     if not session.by_role("dark") and np.any(cal.dark):
         # no dark frame in the session: use the calibration's master dark
         shots_dn = []

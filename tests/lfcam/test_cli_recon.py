@@ -86,3 +86,33 @@ def test_bad_inputs_give_one_line_errors(tmp_path, capsys):
     (tmp_path / "c.npz").write_bytes(b"junk")
     assert main(["simulate", "dead-leaves", "--shots", "1", "--noise", "loud", "--out", str(tmp_path / "t")]) == 2
     assert "unknown noise spec" in capsys.readouterr().err
+
+
+def test_calibration_of_another_mask_or_stage_position_is_refused(session, tmp_path, capsys):
+    import shutil
+
+    from lfio.session import Session
+
+    session = shutil.copytree(session, tmp_path / "copy")   # this test edits the manifest
+
+    cal = calib_io.load(session / "truth" / "calibration.npz")
+    cal.meta["mask_id"] = "another-mask"
+    calib_io.save(tmp_path / "mask.npz", cal)
+    assert main(["reconstruct", str(session), "--calibration", str(tmp_path / "mask.npz"),
+                 "--method", "min-norm", "--out", str(tmp_path / "r")]) == 2
+    assert "made with mask 'another-mask'" in capsys.readouterr().err
+    # a session whose shot 1 was taken 2 mask pixels away from the calibrated position
+    cal = calib_io.load(session / "truth" / "calibration.npz")
+    cal.meta["stage_positions"] = [{"shot": 0, "mask_px": [0.0, 0.0]}, {"shot": 1, "mask_px": [3.0, 3.0]}]
+    calib_io.save(tmp_path / "pos.npz", cal)
+    s = Session.open(session)
+    for f in s.manifest["frames"]:
+        f["stage"] = {"mask_px": [0.1, 0.0] if f["shot"] == 0 else [5.0, 3.0]}
+    s.write_manifest()
+    assert main(["reconstruct", str(session), "--calibration", str(tmp_path / "pos.npz"),
+                 "--method", "min-norm", "--out", str(tmp_path / "r")]) == 2
+    assert "shot 1 was taken at mask offset (5.00, 3.00) px" in capsys.readouterr().err
+    cal.meta["stage_positions"][1]["mask_px"] = [5.2, 3.1]
+    calib_io.save(tmp_path / "pos.npz", cal)
+    assert main(["reconstruct", str(session), "--calibration", str(tmp_path / "pos.npz"),
+                 "--method", "min-norm", "--out", str(tmp_path / "r")]) == 0
