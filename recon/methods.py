@@ -8,7 +8,7 @@ from __future__ import annotations
 import torch
 
 from recon.baselines import HQSTV, MinNorm
-from recon.models import ModelError, default_model_name, load_model, shipped_models
+from recon.models import ModelError, default_model_name, load_model, model_card as net_card, shipped_models
 
 LEARNED = ("cf-hqs", "ss-hqs")
 CLASSICAL = ("min-norm", "hqs-tv")
@@ -41,6 +41,11 @@ def make_method(method: str, n_shots: int, model: str | None = None, device: str
             f"no shipped {method} model for N = {n_shots} shots (shipped: {', '.join(shipped_models()) or 'none'}); "
             f"pass --model PATH, or use a method that needs no weights: {', '.join(CLASSICAL)}")
     net = load_model(name, device)
+    trained = net_card(name).get("n_shots")
+    if trained and n_shots not in trained:
+        import sys
+        print(f"warning: model {name} was trained for N in {trained}, the session has N = {n_shots}; "
+              f"expect lower quality", file=sys.stderr)
     if net.config.method != method:
         raise ModelError(f"model {name} is a {net.config.method} model, not {method}")
     if tuple(net.config.views) != tuple(views):

@@ -53,6 +53,14 @@ def resolve(name_or_path: str | Path) -> Path:
     return p
 
 
+def model_card(name_or_path: str | Path) -> dict:
+    """The card stored beside a model's weights (training data, steps, N, validation PSNR)."""
+    try:
+        return json.loads(resolve(name_or_path).with_suffix(".json").read_text()).get("card", {})
+    except (OSError, json.JSONDecodeError):
+        return {}
+
+
 def load_model(name_or_path: str | Path, device: str = "cpu") -> UnrolledHQS:
     p = resolve(name_or_path)
     cfg_path = p.with_suffix(".json")

@@ -33,11 +33,13 @@ def test_simulate_writes_a_verifiable_session_and_truth(session):
 
 def test_reconstruct_then_evaluate_psnr_matches_numpy(session, tmp_path, capsys):
     model = UnrolledHQS(ModelConfig(iterations=2, features=8))
-    save_model(tmp_path / "tiny", model)
+    save_model(tmp_path / "tiny", model, {"n_shots": [1]})
     out = tmp_path / "r"
     assert main(["reconstruct", str(session), "--calibration", str(session / "truth" / "calibration.npz"),
                  "--model", str(tmp_path / "tiny.safetensors"), "--tile", "16", "--out", str(out)]) == 0
-    printed = capsys.readouterr().out
+    captured = capsys.readouterr()
+    assert "trained for N in [1], the session has N = 2" in captured.err
+    printed = captured.out
     assert "reconstruct" in printed and " s" in printed           # per-stage times
     for f in ("lightfield.npz", "preview.png", "views/lf_5_5.png"):
         assert (out / f).is_file()
