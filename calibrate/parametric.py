@@ -73,6 +73,15 @@ class _Op:
         self.cfa_val = torch.as_tensor(cfa[h, w, c], dtype=torch.float32)
         self.K = len(h)
         self.n_pix = H * W
+        # A 2×2 one-hot CFA (Bayer): each pixel records one colour, fixed by its row and column parity, so the
+        # products are computed per parity block and colour only (≈ 3× less work than all three colours).
+        tile = cfa[:2, :2]
+        self.bayer = (H >= 2 and W >= 2 and bool(((cfa == 0) | (cfa == 1)).all()) and bool((cfa.sum(-1) == 1).all())
+                      and bool((np.tile(tile, (-(-H // 2), -(-W // 2), 1))[:H, :W] == cfa).all()))
+        if self.bayer:
+            self.tile_c = tile.argmax(-1)                                       # [2, 2] colour of each parity
+            self.Hp = ((H + 1) // 2, H // 2)
+            self.Wp = ((W + 1) // 2, W // 2)
 
     def build(self, geometry: om.MaskGeometry, shots=None):
         """Throughput matrices per shot (optionally only ``shots``), all views of an axis stacked:
@@ -84,14 +93,20 @@ class _Op:
             gn = om.MaskGeometry(view_shift=g.view_shift, pitch=g.pitch, offsets=[g.offsets[n]], origin=g.origin)
             (By, Bx), = om.throughput_matrices(self.views, self.shape, self.mask_shape, gn,
                                                interpolated=(self.kind == "interpolated"))
+            split = None
+            if self.bayer:
+                sBy = [_vstack([_rows(b, a) for b in By]) for a in (0, 1)]
+                sBx = [_vstack([_rows(b, a) for b in Bx]) for a in (0, 1)]
+                split = (sBy, sBx, [b.t().coalesce() for b in sBy], [b.t().coalesce() for b in sBx])
             By, Bx = _vstack(By), _vstack(Bx)
-            out[n] = (By, Bx, By.t().coalesce(), Bx.t().coalesce())
+            out[n] = (By, Bx, By.t().coalesce(), Bx.t().coalesce(), split)
         return out
 
     @staticmethod
     def squared(mats):
         sq = lambda b: torch.sparse_coo_tensor(b.indices(), b.values() ** 2, b.shape, check_invariants=False).coalesce()
-        return {n: tuple(sq(b) for b in m) for n, m in mats.items()}
+        return {n: tuple(sq(b) for b in m[:4]) + ((None if m[4] is None else tuple([sq(b) for b in l] for l in m[4])),)
+                for n, m in mats.items()}
 
     @property
     def gather(self) -> torch.Tensor:
@@ -105,9 +120,62 @@ class _Op:
             self._gather = (base[None, None, :] + uu + vv).reshape(-1)
         return self._gather
 
+    @property
+    def gather_bayer(self) -> torch.Tensor:
+        """Index ``[U, V, K]`` of every selected entry in the concatenated parity blocks ``(a, b)``, block ``(a, b)``
+        being ``[V·W_b, U·H_a]`` (rows a = h % 2, columns b = w % 2)."""
+        if getattr(self, "_gather_b", None) is None:
+            U, V = self.views
+            a, b = self.h % 2, self.w % 2
+            Ha = np.array(self.Hp)[a]
+            Wb = np.array(self.Wp)[b]
+            sizes = [V * self.Wp[bb] * U * self.Hp[aa] for aa in (0, 1) for bb in (0, 1)]
+            offs = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+            off = offs[a * 2 + b]
+            base = off + (self.w // 2) * (U * Ha) + self.h // 2
+            uu = np.arange(U)[:, None, None] * Ha[None, None, :]
+            vv = np.arange(V)[None, :, None] * (Wb * U * Ha)[None, None, :]
+            self._gather_b = torch.as_tensor((base[None, None, :] + uu + vv).reshape(-1))
+            self._bayer_sizes = sizes
+        return self._gather_b
+
+    def _forward_bayer(self, m: torch.Tensor, split) -> torch.Tensor:
+        """All parity blocks of one shot, concatenated (see :attr:`gather_bayer`)."""
+        sBy, sBx, _, _ = split
+        U, V = self.views
+        Hm, Wm, L = m.shape
+        out = []
+        for a in (0, 1):
+            cols = [int(self.tile_c[a, 0]), int(self.tile_c[a, 1])]
+            uc = sorted(set(cols))
+            t = torch.sparse.mm(sBy[a], m[:, :, uc].reshape(Hm, Wm * len(uc)))             # [U·H_a, Wm·c]
+            t = t.reshape(U * self.Hp[a], Wm, len(uc)).permute(1, 2, 0)                       # [Wm, c, U·H_a]
+            for b in (0, 1):
+                tb = t[:, uc.index(cols[b])].contiguous()                                      # [Wm, U·H_a]
+                out.append(torch.sparse.mm(sBx[b], tb).reshape(-1))                          # [V·W_b · U·H_a]
+        return torch.cat(out)
+
+    def _adjoint_bayer(self, z: torch.Tensor, split, acc: torch.Tensor) -> None:
+        """Transpose of :meth:`_forward_bayer`, accumulated into ``acc [Hm, Wm, 3]``."""
+        _, _, sByT, sBxT = split
+        U, V = self.views
+        Hm, Wm, _ = acc.shape
+        pos = 0
+        for a in (0, 1):
+            cols = [int(self.tile_c[a, 0]), int(self.tile_c[a, 1])]
+            uc = sorted(set(cols))
+            t = torch.zeros(Wm, len(uc), U * self.Hp[a])
+            for b in (0, 1):
+                n = V * self.Wp[b] * U * self.Hp[a]
+                blk = z[pos:pos + n].reshape(V * self.Wp[b], U * self.Hp[a])
+                pos += n
+                t[:, uc.index(cols[b])] += torch.sparse.mm(sBxT[b], blk)                   # [Wm, U·H_a]
+            t = t.permute(2, 0, 1).reshape(U * self.Hp[a], Wm * len(uc))
+            acc[:, :, uc] += torch.sparse.mm(sByT[a], t).reshape(Hm, Wm, len(uc))
+
     def _stacked(self, m: torch.Tensor, mats_n) -> torch.Tensor:
         """``B m`` for every view of one shot as ``[V·W, U·H·3]``."""
-        By, Bx, _, _ = mats_n
+        By, Bx = mats_n[0], mats_n[1]
         U, V = self.views
         H, W = self.shape
         Hm, Wm, L = m.shape
@@ -118,8 +186,11 @@ class _Op:
     def forward_shot(self, m: torch.Tensor, mats_n, scale: torch.Tensor | None) -> torch.Tensor:
         """``[U, V, K]``: scale · CFA · (B m) at the selected entries for one shot."""
         U, V = self.views
+        if self.bayer and mats_n[4] is not None:
+            z = self._forward_bayer(m, mats_n[4])
+            return torch.index_select(z, 0, self.gather_bayer).reshape(U, V, self.K) * self._factor(scale)
         z = self._stacked(m, mats_n).reshape(-1)
-        return z[self.gather].reshape(U, V, self.K) * self._factor(scale)
+        return torch.index_select(z, 0, self.gather).reshape(U, V, self.K) * self._factor(scale)
 
     def _factor(self, scale):
         """CFA × scale; ``scale`` is None, per entry ``[K]`` or per view and entry ``[U, V, K]``."""
@@ -134,9 +205,17 @@ class _Op:
         H, W = self.shape
         Hm, Wm = self.mask_shape
         f = self._factor(scale)
+        if self.bayer and all(mats[n][4] is not None for n in mats):
+            acc = torch.zeros(Hm, Wm, 3)
+            g = self.gather_bayer
+            for i, n in enumerate(sorted(mats)):
+                z = torch.zeros(sum(self._bayer_sizes))
+                z.index_copy_(0, g, (res[i] * f).reshape(-1))
+                self._adjoint_bayer(z, mats[n][4], acc)
+            return acc
         acc = torch.zeros(Hm, Wm * 3)
         for i, n in enumerate(sorted(mats)):
-            _, _, ByT, BxT = mats[n]
+            ByT, BxT = mats[n][2], mats[n][3]
             z = torch.zeros(V * W * U * H * 3)
             z[self.gather] = (res[i] * f).reshape(-1)
             t = torch.sparse.mm(BxT, z.reshape(V * W, U * H * 3))                # [Wm, U·H·3]
@@ -161,6 +240,15 @@ def _vstack(mats: list[torch.Tensor]) -> torch.Tensor:
     idx = torch.cat([b.indices() + torch.tensor([[j * h], [0]]) for j, b in enumerate(mats)], 1)
     val = torch.cat([b.values() for b in mats])
     return torch.sparse_coo_tensor(idx, val, (len(mats) * h, w), check_invariants=False).coalesce()
+
+
+def _rows(b: torch.Tensor, parity: int) -> torch.Tensor:
+    """The rows ``parity::2`` of a sparse ``[h, w]`` matrix."""
+    h, w = b.shape
+    i, j = b.indices()
+    keep = (i % 2) == parity
+    return torch.sparse_coo_tensor(torch.stack([i[keep] // 2, j[keep]]), b.values()[keep],
+                                   ((h - parity + 1) // 2, w), check_invariants=False).coalesce()
 
 
 def _compact(op: _Op, psi: np.ndarray) -> torch.Tensor:
@@ -266,6 +354,8 @@ class ParametricFitter:
         self.fit_gains = fit_gains
         self.k = torch.ones(U, V, 3)
         self.log = log or (lambda *a: None)
+        self.joint = __import__("os").environ.get("CAL_JOINT", "1") == "1"
+        self.joint_steps = int(__import__("os").environ.get("CAL_JSTEPS", 1))
 
     def _setup(self, geometry: om.MaskGeometry, slack: int = 4):
         U, V = self.views
@@ -428,8 +518,108 @@ class ParametricFitter:
         self.geometry = g
         return mt, max(lam / 3, 1e-6), ca, a * step, ma
 
+    def joint_step(self, m, mats, iters: int = 20) -> torch.Tensor:
+        """One Gauss–Newton step on mask, response and (when fitted) gains *together*.
+
+        ``D ≈ k(u, λ)·r(x)·CFA·B m`` is bilinear; alternating closed-form solves of m, k and r (block coordinate
+        descent) crawls along the coupled modes (a smooth factor traded between r and m, a ramp between k
+        and m). Here the linearised problem ``J [δm, δr, δk] = D − model`` is solved by Jacobi-preconditioned
+        conjugate gradients on the normal equations (CGLS), whose convergence depends on the square root of
+        the conditioning instead. Each iteration costs one throughput product and its transpose, like a mask
+        CG iteration. The gauges (r mean 1, k geometric mean 1 per colour) are restored afterwards; the step is
+        halved until the cost falls."""
+        op = self.op
+        pix = op.pix
+        cidx = torch.as_tensor(op.c)
+        U, V = self.views
+        fg = self.fit_gains
+        F0 = op.forward(m, mats, None)                                  # CFA·B m at the entries [N, U, V, K]
+        rs = self.r[pix]
+        ks = self.k[:, :, cidx] if fg else torch.ones(U, V, op.K)
+        sc = rs * ks
+        res = self.D - F0 * sc
+        c0 = float((res.double() ** 2).sum())
+        Fk, Fr = F0 * ks, F0 * rs
+
+        def kgather(dk):
+            return dk[:, :, cidx]
+
+        def kscatter(y):                                                # [N, U, V, K] → [U, V, 3]
+            t = y.sum(0)
+            out = torch.zeros(U, V, 3)
+            for ch in range(3):
+                sel = cidx == ch
+                if bool(sel.any()):
+                    out[..., ch] = t[..., sel].sum(-1)
+            return out
+
+        def rscatter(y):
+            out = torch.zeros(op.n_pix)
+            out.index_add_(0, pix, y.sum((0, 1, 2)))
+            return out
+
+        def Jv(dm, dr, dk):
+            out = op.forward(dm, mats, sc) + Fk * dr[pix]
+            return out + Fr * kgather(dk) if fg else out
+
+        def JTy(y):
+            return (op.adjoint(y, mats, sc), rscatter(y * Fk), kscatter(y * Fr) if fg else torch.zeros(U, V, 3))
+
+        sq = _Op.squared(mats)
+        dmd = op.adjoint(torch.ones_like(self.D), sq, sc ** 2)
+        drd = rscatter(Fk ** 2)
+        dkd = kscatter(Fr ** 2) if fg else torch.ones(U, V, 3)
+        lam = 1e-4
+        diag = (dmd + lam * float(dmd[dmd > 0].median()) + 1e-12, drd + lam * float(drd[drd > 0].median()) + 1e-12,
+                dkd + lam * float(dkd[dkd > 0].median()) + 1e-12)
+        ridge = tuple(lam * float(d[d > 0].median()) if bool((d > 0).any()) else 1e-12 for d in (dmd, drd, dkd))
+        A = lambda x: tuple(a + rg * b for a, rg, b in zip(JTy(Jv(*x)), ridge, x))
+        dot = lambda a, b: sum(float((u * v).sum()) for u, v in zip(a, b))
+        b = JTy(res)
+        x = tuple(torch.zeros_like(t) for t in b)
+        r_ = b
+        z = tuple(t / d for t, d in zip(r_, diag))
+        pvec = z
+        rz = dot(r_, z)
+        for _ in range(iters):
+            Ap = A(pvec)
+            a = rz / max(dot(pvec, Ap), 1e-300)
+            x = tuple(u + a * v for u, v in zip(x, pvec))
+            r_ = tuple(u - a * v for u, v in zip(r_, Ap))
+            z = tuple(t / d for t, d in zip(r_, diag))
+            rz_new = dot(r_, z)
+            pvec = tuple(u + (rz_new / rz) * v for u, v in zip(z, pvec))
+            rz = rz_new
+        dm, dr, dk = x
+        m0, r0, k0 = m, self.r.clone(), self.k.clone()
+        for t in (1.0, 0.5, 0.25):
+            mt = m0 + t * dm
+            self.r = r0 + t * dr
+            if fg:
+                self.k = (k0 + t * dk).clamp_min(1e-6)
+            if self.cost(mt, mats) < c0:
+                break
+        else:
+            mt, self.r, self.k = m0, r0, k0
+        # gauges: r mean 1 over good pixels, k geometric mean 1 per colour
+        good = torch.as_tensor(self.good.ravel())
+        mean = float(self.r[good].mean())
+        self.r = self.r / mean
+        mt = mt * mean
+        if fg:
+            gm = torch.exp(torch.log(self.k).mean((0, 1)))
+            self.k = self.k / gm
+            mt = mt * gm
+        self._var_diag = dmd + ridge[0]
+        return mt
+
     # -- driver ---------------------------------------------------------------------------
     def _alternate(self, m, mats, iters: int):
+        if self.joint:
+            m = self.solve_mask(mats, m, iters=max(4, iters // 3)) if m is None else m
+            for _ in range(self.joint_steps):
+                m = self.joint_step(m, mats, iters=iters)
+            return m
         m = self.solve_mask(mats, m, iters=iters)
         m = self.solve_gains(m, mats)
         return self.solve_response(m, mats)
