@@ -268,8 +268,25 @@ def plot_curves(log_path: Path, png_path: Path) -> None:
     plt.close(fig)
 
 
+def _stop_signals_interrupt() -> None:
+    """Make SIGTERM (and SIGINT, which shells ignore in background jobs) raise KeyboardInterrupt,
+    so that ``kill``, ``timeout`` or a scheduler stopping the run still leaves a checkpoint."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        return
+
+    def stop(signum, frame):
+        raise KeyboardInterrupt(f"signal {signum}")
+
+    signal.signal(signal.SIGTERM, stop)
+    signal.signal(signal.SIGINT, stop)
+
+
 def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, init: str | None = None) -> Path:
     """Train per ``cfg``; returns the output folder. ``init`` warm-starts from a model file."""
+    _stop_signals_interrupt()
     rank, world = _dist_info()
     torch.set_num_threads(cfg.run.threads)
     device = cfg.run.device

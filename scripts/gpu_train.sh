@@ -18,8 +18,8 @@ DEVICE=${DEVICE:-cuda}
 for r in $RUNS; do
   mkdir -p "$OUT/$r"
   cp "runs/$r/checkpoint.safetensors" "runs/$r/log.csv" "$OUT/$r/"
-  # SIGINT at the deadline: lfcam train saves a checkpoint on Ctrl-C
-  timeout -s INT "${MINUTES}m" python3 -m lfcam train "configs/$r.toml" --resume --device "$DEVICE" \
+  # SIGTERM at the deadline: lfcam train saves a checkpoint on SIGTERM and Ctrl-C
+  timeout "${MINUTES}m" python3 -m lfcam train "configs/$r.toml" --resume --device "$DEVICE" \
       --out "$OUT/$r" --set 'data.train=["gpu_data/train"]' --set 'run.val="gpu_data/val/Begonia"' \
       --set run.steps=10000000 --set run.ckpt_every=200 --set run.val_every=1000 --no-progress \
       > "$OUT/$r.out" 2>&1 &

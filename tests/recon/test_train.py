@@ -97,3 +97,26 @@ def test_two_process_data_parallel_ends_with_identical_weights(tmp_path):
     from recon.unrolled import ModelConfig, UnrolledHQS
     init = UnrolledHQS(ModelConfig(iterations=2, features=8)).state_dict()
     assert any(not torch.equal(init[k], w0[k]) for k in w0)
+
+
+def test_sigterm_leaves_a_checkpoint(tmp_path):
+    """A run stopped by SIGTERM (kill, timeout, a scheduler) saves where it was."""
+    import signal
+    import time
+
+    cfg = _cfg(tmp_path, "t", steps=100000)
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    p = subprocess.Popen([sys.executable, "-m", "lfcam", "train", str(cfg), "--no-progress",
+                          "--set", "run.ckpt_every=100000", "--set", "run.val_every=100000"],
+                         env=env, cwd=Path(__file__).parents[2], stderr=subprocess.PIPE, text=True)
+    log = tmp_path / "t" / "log.csv"
+    deadline = time.time() + 120
+    while time.time() < deadline and not (log.exists() and len(log.read_text().splitlines()) > 1):
+        time.sleep(0.2)
+    p.send_signal(signal.SIGTERM)
+    _, err = p.communicate(timeout=60)
+    assert p.returncode == 130, err
+    from safetensors import safe_open
+    import json
+    with safe_open(str(tmp_path / "t" / "checkpoint.safetensors"), "pt") as f:
+        assert json.loads(f.metadata()["state"])["step"] >= 10
