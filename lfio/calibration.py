@@ -71,7 +71,7 @@ class Calibration:
                 raise CalibrationError(f"{where}: {name} is {list(a.shape)}, expected [{H}, {W}]")
         if self.psi_std is not None and self.psi_std.shape != p.shape:
             raise CalibrationError(f"{where}: psi_std shape {list(self.psi_std.shape)} differs from psi")
-        if not np.isfinite(p).all():
+        if not all(np.isfinite(p[n]).all() for n in range(p.shape[0])):   # per shot: bounded temporaries
             raise CalibrationError(f"{where}: psi contains NaN or infinite values")
 
 
@@ -80,7 +80,7 @@ def save(path: str | Path, cal: Calibration) -> None:
     cal.validate(str(path))
     meta = dict(cal.meta)
     meta["format_version"] = FORMAT_VERSION
-    arrays = {"psi": cal.psi.astype(np.float32), "dark": cal.dark.astype(np.float32),
+    arrays = {"psi": cal.psi.astype(np.float32, copy=False), "dark": cal.dark.astype(np.float32),
               "flat": cal.flat.astype(np.float32), "bad_pixels": cal.bad_pixels.astype(bool),
               "meta": np.array(json.dumps(meta))}
     if cal.psi_std is not None:
@@ -98,7 +98,7 @@ def load(path: str | Path) -> Calibration:
             missing = [k for k in ("psi", "dark", "flat", "bad_pixels", "meta") if k not in z]
             if missing:
                 raise CalibrationError(f"{path}: not a calibration file (missing {', '.join(missing)})")
-            cal = Calibration(psi=z["psi"].astype(np.float32), dark=z["dark"], flat=z["flat"],
+            cal = Calibration(psi=z["psi"].astype(np.float32, copy=False), dark=z["dark"], flat=z["flat"],
                               bad_pixels=z["bad_pixels"].astype(bool), meta=json.loads(str(z["meta"])),
                               psi_std=z["psi_std"] if "psi_std" in z else None)
     except CalibrationError:

@@ -69,13 +69,12 @@ def load_inputs(session_dir: str | Path, calibration_path: str | Path) -> Inputs
     # I = ΨL is unchanged by scaling I and Ψ together; the networks were trained on ψ of a given
     # scale (U(0, 1) × Bayer), so bring the camera's ψ to that scale.
     s = training_scale(cal.psi, scale)
-    psi = cal.psi * (scale * s)[:, None, None, None, None, None]
+    psi = cal.psi   # scaled in place: for a 2000×3000 sensor ψ alone is N × 1.8 GB
+    psi *= (scale * s)[:, None, None, None, None, None]
     shots = shots * s
     bad = cal.bad_pixels
     if bad.any():
-        psi = psi.copy()
         psi[:, :, :, bad, :] = 0.0
-        shots = shots.copy()
         shots[:, bad] = 0.0
     meta = {"session": str(session_dir), "calibration": str(calibration_path), "n_shots": n_shots,
             "exposure_scale": scale.tolist(), "training_scale": s, "bad_pixels": int(bad.sum())}
