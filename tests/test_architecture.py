@@ -1,0 +1,49 @@
+"""The import rules of DESIGN.md, checked on the source: imports run one way."""
+import ast
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+APP = {"lfcam", "lfio", "scenes", "recon", "capture", "calibrate", "sim_device", "optics"}
+
+# package -> top-level packages of the application it must not import
+FORBIDDEN = {
+    "optics": APP - {"optics"},                      # the forward model imports nothing of the application
+    "capture": {"sim_device", "recon", "calibrate", "lfcam"},   # real drivers never import the simulator
+    "calibrate": {"recon", "sim_device", "lfcam"},
+    "recon": {"calibrate", "capture", "sim_device", "lfcam"},
+    "sim_device": {"recon", "calibrate"},
+    "lfio": {"recon", "calibrate", "capture", "sim_device", "lfcam"},
+    "scenes": APP - {"scenes"},
+}
+
+
+# leaf modules of the lfcam package that anything may use: the version and the error type
+SHARED_LEAVES = {"lfcam", "lfcam.errors"}
+
+
+def imported_packages(path: Path) -> set[str]:
+    tree = ast.parse(path.read_text(), str(path))
+    modules = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            modules |= {a.name for a in node.names}
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            modules.add(node.module)
+    return {m.split(".")[0] for m in modules - SHARED_LEAVES}
+
+
+@pytest.mark.parametrize("package", sorted(FORBIDDEN))
+def test_imports_run_one_way(package):
+    files = sorted((ROOT / package).rglob("*.py"))
+    assert files, f"no sources in {package}/"
+    bad = {f"{f.relative_to(ROOT)} imports {m}" for f in files for m in imported_packages(f) & FORBIDDEN[package]}
+    assert not bad, "\n".join(sorted(bad))
+
+
+def test_checker_sees_a_forbidden_import(tmp_path):
+    p = tmp_path / "x.py"
+    p.write_text("import os\nfrom sim_device.bench import Bench\nfrom lfcam.errors import UserError\n"
+                 "from lfcam.cli import main\n")
+    assert imported_packages(p) == {"os", "sim_device", "lfcam"}
