@@ -14,7 +14,7 @@ API summary
   ``info() -> dict`` (JSON-able, recorded in the manifest), ``close()``.
 * ``Stage``: ``axes`` (number of axes, 2 for a mask stage), ``resolution_um`` (µm per
   microstep, per axis), ``home()``, ``move_abs(pos_um)``, ``move_rel(delta_um)``,
-  ``wait_idle(timeout=None)`` (blocks until IDLE then sleeps ``settle_s``), ``is_busy()``,
+  ``wait_idle(timeout=None, settle=True)`` (blocks until IDLE then sleeps ``settle_s``), ``is_busy()``,
   ``position() -> tuple[float, ...]`` (µm, read back from the device), ``limits_um()``,
   ``info()``, ``close()``.
 * ``LightSource``: ``views -> (U, V)``, ``off()``, ``point(view=(u, v), colour="R"|"G"|"B",

@@ -27,10 +27,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+import tifffile  # noqa: F401  (imported here, at program start, not by the writer during the first frame)
+from tqdm import tqdm
 
 from capture.devices import Camera, LightSource, LightState, Stage, StageError
 from capture.plans import Plan, StageMapping, Step
-from lfio.session import FrameRecord, SessionError, Session, now_iso, SensorInfo, FRAMES
+from lfio.session import FRAMES, MANIFEST, FrameRecord, SensorInfo, Session, SessionError, now_iso
 
 
 class Cover:
@@ -77,25 +79,51 @@ class AcquireStats:
 
 
 class _Writer:
-    """One background thread writing frames in order; errors resurface on the next call."""
+    """One background thread doing the session's file work in order: creating the session (its first
+    manifest), then each frame (TIFF written atomically, sha256, listed), the manifest rewritten at most
+    every ``manifest_every_s`` while frames come in. Errors resurface on the next call.
 
-    def __init__(self, session: Session, manifest_every_s: float = 0.5, threaded: bool = True):
+    ``create``: a callable returning the new :class:`Session` (run as the first job, so the session
+    set-up overlaps the first exposure), or None when ``session`` is given (resume)."""
+
+    def __init__(self, session: Session | None = None, create=None, manifest_every_s: float = 0.5,
+                 threaded: bool = True):
         self.session = session
         self.every = manifest_every_s
         self.q: queue.Queue = queue.Queue(maxsize=16)
         self.error: BaseException | None = None
         self._last_manifest = time.monotonic()
         self.threaded = threaded
-        if threaded:
+        self.manifest_writes = 0
+        self._create = create
+        self.started = False
+        if threaded:            # idle until the first job
             self.t = threading.Thread(target=self._run, name="session-writer", daemon=True)
             self.t.start()
 
-    def _write(self, data, record) -> None:
+    def start(self) -> None:
+        """Queue the session creation: acquire calls this right before the first exposure, so that work
+        runs while the camera integrates, not while a device command waits for its reply."""
+        if self.started:
+            return
+        self.started = True
+        if self._create is not None:
+            self._submit(("create", self._create))
+
+    def _write_manifest(self) -> None:
+        self.session.write_manifest()
+        self.manifest_writes += 1
+        self._last_manifest = time.monotonic()
+
+    def _do(self, item) -> None:
+        if item[0] == "create":
+            self.session = item[1]()
+            self._write_manifest()
+            return
+        _, data, record = item
         self.session.add_frame(data, record, write_manifest=False)
-        now = time.monotonic()
-        if (self.threaded and self.q.empty() and now - self._last_manifest >= self.every) or not self.threaded:
-            self.session.write_manifest()
-            self._last_manifest = now
+        if not self.threaded or (self.q.empty() and time.monotonic() - self._last_manifest >= self.every):
+            self._write_manifest()
 
     def _run(self) -> None:
         while True:
@@ -104,28 +132,60 @@ class _Writer:
                 if item is None:
                     return
                 if self.error is None:
-                    self._write(*item)
+                    self._do(item)
             except BaseException as e:   # noqa: BLE001 (re-raised in the main thread)
                 self.error = e
             finally:
                 self.q.task_done()
 
-    def submit(self, data: np.ndarray, record: FrameRecord) -> None:
+    def _submit(self, item) -> None:
         if self.error is not None:
             raise self.error
         if self.threaded:
-            self.q.put((data, record))
+            self.q.put(item)
         else:
-            self._write(data, record)
+            try:
+                self._do(item)
+            except BaseException as e:   # noqa: BLE001
+                self.error = e
+                raise
 
-    def close(self) -> None:
-        """Finish every queued frame and write the manifest."""
+    def submit(self, data: np.ndarray, record: FrameRecord) -> None:
+        self.start()
+        self._submit(("frame", data, record))
+
+    def close(self, complete: bool = False) -> Session | None:
+        """Finish every queued job, then write the manifest once (marked complete when ``complete`` and
+        nothing failed); re-raise a writer error. A new session that never exposed a frame is not created."""
         if self.threaded:
             self.q.put(None)
             self.t.join()
-        self.session.write_manifest()
+        if self.session is not None:
+            if complete and self.error is None:
+                self.session.manifest["complete"] = True
+                self.session.manifest["finished"] = now_iso()
+            try:
+                self._write_manifest()
+            except BaseException:
+                if self.error is None:
+                    raise          # otherwise the first error is the one to report
         if self.error is not None:
             raise self.error
+        return self.session
+
+
+class _Bar(tqdm):
+    """The progress bar, without tqdm's monitor thread (a thread start on the capture's critical path)."""
+
+    monitor_interval = 0
+
+
+class _NoBar:
+    def update(self, n: int = 1) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
 
 
 def _sensor_info(camera: Camera) -> SensorInfo:
@@ -176,52 +236,80 @@ def acquire(out: str | Path, plan: Plan, camera: Camera, stage: Stage, light: Li
     ask at the terminal); ``on_frame(step, record)`` is called after each exposure (the simulator
     uses it to note the true stage position); ``stop_after`` stops (raising ``KeyboardInterrupt``)
     after that many new frames — for tests of interrupted sessions.
-    """
-    from tqdm import tqdm
 
+    Critical path: only the device commands are on it. The session is created (first manifest) by the
+    writer thread while the camera takes the first frame; the frame before a move is handed to the
+    writer only once the move commands are out, so its TIFF/sha256 work runs while the stage travels
+    and never delays a command; the manifest is written once at the end (marked complete).
+    """
     out = Path(out)
     cover = cover if cover is not None else Cover()
     stats = stats if stats is not None else AcquireStats()
     t_start = time.monotonic()
     if resume:
         session, good, stats.retaken = _open_for_resume(out, plan, camera)
+        writer = _Writer(session, threaded=threaded_writer)
     else:
+        if (out / MANIFEST).exists():
+            raise SessionError(f"{out}: a session already exists here (use --resume to continue it)")
         devices = {"camera": camera.info(), "stage": stage.info(), "light": light.info()}
         devices.update(devices_extra or {})
-        session = Session.create(out, _sensor_info(camera), plan.to_json(), devices=devices, mask_id=mask_id,
-                                 seed=seed)
-        session.manifest["stage_to_mask"] = mapping.to_json()
-        session.write_manifest()
+        sensor, plan_json, stage_to_mask = _sensor_info(camera), plan.to_json(), mapping.to_json()
+
+        def create() -> Session:
+            s = Session.create(out, sensor, plan_json, devices=devices, mask_id=mask_id, seed=seed)
+            s.manifest["stage_to_mask"] = stage_to_mask      # the writer thread writes it right after
+            return s
+
         good = set()
+        writer = _Writer(create=create, threaded=threaded_writer)
     todo = [s for s in plan.steps if s.file not in good]
     stats.frames_kept = plan.n_frames - len(todo)
-    writer = _Writer(session, threaded=threaded_writer)
-    bar = tqdm(total=plan.n_frames, initial=stats.frames_kept, disable=not progress, unit="frame",
-               desc=f"capture {plan.kind}", file=sys.stderr, dynamic_ncols=True)
+    bar = (_Bar(total=plan.n_frames, initial=stats.frames_kept, unit="frame", desc=f"capture {plan.kind}",
+                file=sys.stderr, dynamic_ncols=True) if progress else _NoBar())
     here: tuple | None = None
     check_busy = True
     measured: list[float] | None = None
+    settle_until: float | None = None
+    pending: tuple | None = None      # the last frame, held back while the next move's commands go out
+
+    def flush() -> None:
+        nonlocal pending
+        if pending is not None:
+            item, pending = pending, None
+            writer.submit(*item)
+
     try:
-        for step in todo:
+        for i, step in enumerate(todo):
             if step.position_um is not None and step.position_um != here:
                 t0 = time.monotonic()
-                stage.move_abs(step.position_um)          # waits for IDLE + settle
-                stats.move_wait_s += time.monotonic() - t0
+                stage.move_abs(step.position_um, wait=False)   # commands sent (anti-backlash leg waited)
+                flush()                                        # file work overlaps the move
+                stage.wait_idle(settle=False)                  # every axis IDLE (faults raise)
+                settle_until = time.monotonic() + stage.settle_s
                 stats.moves += 1
                 here = step.position_um
-                measured = list(stage.position())
+                measured = list(stage.position())              # read back while the mask settles
                 check_busy = True
+            flush()
             if measured is None:
                 measured = list(stage.position())
             cover.set(step.covered)
             light.apply(step.light)
             if camera.exposure != step.exposure:
                 camera.set_exposure(step.exposure)
+            if settle_until is not None:   # the settle time runs from IDLE; the set-up above was inside it
+                rest = settle_until - time.monotonic()
+                if rest > 0:
+                    time.sleep(rest)
+                settle_until = None
+                stats.move_wait_s += time.monotonic() - t0
             if check_busy:             # first exposure after a move: ask the stage once more
                 if stage.is_busy():
                     raise StageError("the stage reports BUSY right before an exposure: refusing to expose "
                                      "while the mask moves")
                 check_busy = False
+            writer.start()
             t_exp = now_iso()
             data = camera.capture()
             stats.exposure_s += step.exposure
@@ -233,26 +321,30 @@ def acquire(out: str | Path, plan: Plan, camera: Camera, stage: Stage, light: Li
                 gain=float(camera.gain), time=t_exp, frames_averaged=1)
             if on_frame is not None:
                 on_frame(step, rec)
-            writer.submit(np.ascontiguousarray(data, dtype=np.uint16), rec)
+            pending = (np.ascontiguousarray(data, dtype=np.uint16), rec)
+            nxt = todo[i + 1] if i + 1 < len(todo) else None
+            if nxt is None or nxt.position_um is None or nxt.position_um == here:
+                flush()                # no move next: hand the frame over now
             stats.frames_taken += 1
             bar.update(1)
             if stop_after is not None and stats.frames_taken >= stop_after:
                 raise KeyboardInterrupt
     except BaseException:
         try:
-            writer.close()          # frames already exposed are complete: keep them
+            try:
+                flush()                 # frames already exposed are complete: keep them
+            finally:
+                writer.close()
         finally:
             bar.close()
         raise
-    writer.close()
-    bar.close()
+    flush()
     try:
         light.off()
     except Exception:
         pass
-    session.manifest["complete"] = True
-    session.manifest["finished"] = now_iso()
-    session.write_manifest()
+    session = writer.close(complete=True)
+    bar.close()
     stats.wall_s = time.monotonic() - t_start
     return session
 

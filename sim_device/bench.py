@@ -33,6 +33,7 @@ light mounted in front of the lens), the scene does not reach the sensor.
 from __future__ import annotations
 
 import json
+import threading
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Callable
@@ -160,6 +161,7 @@ class Bench:
         self.off_mask_frames = 0     # frames rendered with the mask pattern off the sensor (opaque holder)
         self.covered = False          # lens cap on / calibration light mounted: no scene light
         self._psi_cache: dict = {}
+        self._psi_lock = threading.Lock()     # psi_mask may run in the rig's prefetch thread too
         self._lf_t: torch.Tensor | None = None
         self._noise_gen = torch.Generator().manual_seed(seed + 1)
         self.frames_exposed = 0
@@ -194,6 +196,17 @@ class Bench:
     def psi_mask(self, offset_px) -> torch.Tensor:
         """ψ of mask × CFA only, ``[U, V, H, W, 3]`` float32 torch, at one mask offset (cached)."""
         key = tuple(round(float(o), 6) for o in offset_px)
+        with self._psi_lock:
+            return self._psi_mask(key)
+
+    def prefetch_psi(self, steps) -> None:
+        """Compute (and cache) ψ at the stage position ``steps`` (true microsteps), if the mask covers it:
+        the rig calls this with where a move will end, so the first frame there does not pay for it."""
+        key = tuple(round(float(o), 6) for o in self.steps_to_px(steps))
+        if all(abs(o) <= self.max_offset_px + 1e-9 for o in key):
+            self.psi_mask(key)
+
+    def _psi_mask(self, key) -> torch.Tensor:
         if key in self._psi_cache:
             return self._psi_cache[key]
         if any(abs(o) > self.max_offset_px + 1e-9 for o in key):

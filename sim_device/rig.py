@@ -16,6 +16,8 @@ from __future__ import annotations
 
 import shutil
 import tempfile
+import threading
+import time
 from pathlib import Path
 
 from capture.hid_light import HidLight
@@ -42,7 +44,7 @@ class SimCover:
 class SimRig:
     def __init__(self, bench: Bench, camera: str = "sim", realtime: bool = False, settle_s: float | None = None,
                  time_scale: float | None = None, emulator_kw: dict | None = None, stage_kw: dict | None = None,
-                 strict: bool = True, tmp_dir: str | Path | None = None):
+                 strict: bool = True, tmp_dir: str | Path | None = None, prefetch: bool | None = None):
         if camera not in CAMERAS:
             raise ValueError(f"unknown simulated camera {camera!r}; expected one of {', '.join(CAMERAS)}")
         self.bench = bench
@@ -57,6 +59,17 @@ class SimRig:
         skw = dict(resolution_um=res, settle_s=settle_s if settle_s is not None else (0.05 if realtime else 0.0),
                    timeout_s=1.0, poll_s=0.002 if realtime else 0.001)
         skw.update(stage_kw or {})
+        # Simulator cost is not capture cost: with ``prefetch`` (default: realtime) a worker renders ψ at the
+        # position where the stage's move will end while it travels, so the first frame there is not slowed
+        # by the forward model (a real camera has no such cost).
+        self._prefetch_ev = threading.Event()
+        self._closing = False
+        self._prefetcher = None
+        if realtime if prefetch is None else prefetch:
+            bench.psi_mask(bench.um_to_px(bench.mask_zero_um))     # warm the forward model up (first call)
+            self.emulator.on_move = self._prefetch_ev.set
+            self._prefetcher = threading.Thread(target=self._prefetch_loop, name="sim-psi-prefetch", daemon=True)
+            self._prefetcher.start()
         self.stage = ZaberStage(self.emulator.port, **skw)
         self.stage.move_abs(bench.mask_zero_um)        # park the mask over the sensor after homing
         self.hid = FakeHidModule(bench)
@@ -82,6 +95,22 @@ class SimRig:
             self.camera = TetheredRawCamera(self._tmp, trigger=self.shooter, delete_after_read=True,
                                             poll_s=0.002, stable_s=0.0 if not realtime else 0.01)
         self.truth: dict[int, dict] = {}
+
+    def _prefetch_loop(self) -> None:
+        while True:
+            self._prefetch_ev.wait()
+            if self._closing:
+                return
+            self._prefetch_ev.clear()
+            time.sleep(0.005)           # the other axis' move command follows at once
+            if self._closing:
+                return
+            if self._prefetch_ev.is_set():
+                continue
+            try:
+                self.bench.prefetch_psi(self.emulator.final_true_position_steps())
+            except Exception:           # noqa: BLE001 (the frame will compute it, and report any error)
+                pass
 
     def on_frame(self, step, record) -> None:
         """``acquire`` hook: remember the true mask offset of each shot index (first frame wins)."""
@@ -120,6 +149,10 @@ class SimRig:
                                                           "time_scale": self.emulator.time_scale}}
 
     def close(self) -> None:
+        self._closing = True
+        self._prefetch_ev.set()
+        if self._prefetcher is not None:
+            self._prefetcher.join(timeout=2.0)
         for f in (self.light.close, self.stage.close, self.camera.close, self.emulator.close):
             try:
                 f()

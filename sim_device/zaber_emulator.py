@@ -47,8 +47,9 @@ class ZaberEmulator:
 
     ``velocity`` steps/s, ``accel`` steps/s², ``limit_max`` steps (limit.min is 0),
     ``backlash_steps`` play, ``position_noise_steps`` σ of the arrival error, ``settle`` not
-    modelled here (the driver waits it). ``on_move`` is called (no arguments) whenever a move
-    starts or ends, so a bench can invalidate caches.
+    modelled here (the driver waits it). ``on_move`` (settable, no arguments) is called, under the
+    emulator's lock, whenever a move starts: it must return at once (the rig uses it to let the bench
+    prepare the optics at :meth:`final_true_position_steps` while the stage travels).
     """
 
     def __init__(self, axes: int = 2, device: int = 1, velocity: float = 42000.0, accel: float = 420000.0,
@@ -73,6 +74,7 @@ class ZaberEmulator:
         self.busy_polls = 0
         self.moves_started = 0
         self._intervals: list[tuple[float, float]] = []
+        self.on_move = None
         self.master, self.slave = pty.openpty()
         tty.setraw(self.slave)
         self.port = os.ttyname(self.slave)
@@ -86,6 +88,17 @@ class ZaberEmulator:
         with self._lock:
             now = time.monotonic()
             return [self._motor_at(a, now) + a.carriage_offset for a in self.ax]
+
+    def final_true_position_steps(self) -> list[float]:
+        """Where the carriages will come to rest when the current moves end (now, for axes at rest;
+        an injected stall is not foreseen)."""
+        with self._lock:
+            now = time.monotonic()
+            out = []
+            for a in self.ax:
+                self._update(a, now)
+                out.append((a.target + a.noise if a.moving else a.motor) + a.carriage_offset)
+            return out
 
     def motor_position_steps(self) -> list[float]:
         with self._lock:
@@ -181,6 +194,8 @@ class ZaberEmulator:
         a.moving = True
         self.moves_started += 1
         self._intervals.append((now, now + a.duration))
+        if self.on_move is not None:
+            self.on_move()
 
     # -- protocol ------------------------------------------------------------------------
     def _flag(self, axes: list[_Axis]) -> str:

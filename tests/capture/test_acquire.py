@@ -46,7 +46,7 @@ def test_shots_session_is_complete_and_readable(rig, tmp_path):
 
 def test_never_exposes_while_busy(rig, tmp_path):
     class Hasty:
-        """A stage wrapper whose moves return at once (a buggy driver)."""
+        """A stage wrapper whose moves and waits return at once (a buggy driver)."""
         def __init__(self, s):
             self.s = s
 
@@ -55,6 +55,9 @@ def test_never_exposes_while_busy(rig, tmp_path):
 
         def move_abs(self, pos, wait=True):
             self.s.move_abs(pos, wait=False)
+
+        def wait_idle(self, timeout=None, settle=True):
+            pass
 
     rig.emulator.time_scale = 1.0                                   # slow moves: still BUSY at the shot
     plan = shots_plan([(500.0, 500.0), (900.0, 900.0)], darks=0)
