@@ -228,14 +228,15 @@ def _open_for_resume(out: Path, plan: Plan, camera: Camera) -> tuple[Session, se
 def acquire(out: str | Path, plan: Plan, camera: Camera, stage: Stage, light: LightSource,
             mapping: StageMapping, *, resume: bool = False, progress: bool = True, cover=None,
             mask_id: str = "", seed: int | None = None, devices_extra: dict | None = None, on_frame=None,
-            threaded_writer: bool = True, stop_after: int | None = None, stats: AcquireStats | None = None
-            ) -> Session:
+            threaded_writer: bool = True, stop_after: int | None = None, stats: AcquireStats | None = None,
+            manifest_every_s: float = 0.5) -> Session:
     """Take every frame of ``plan`` and write the session at ``out``; returns the complete session.
 
     ``cover``: a :class:`Cover`-like object (``set(bool)``) for the plan's covered steps (default:
     ask at the terminal); ``on_frame(step, record)`` is called after each exposure (the simulator
     uses it to note the true stage position); ``stop_after`` stops (raising ``KeyboardInterrupt``)
-    after that many new frames — for tests of interrupted sessions.
+    after that many new frames — for tests of interrupted sessions; ``manifest_every_s``: how far (s)
+    the manifest may lag behind the frames on disk while capturing (0: rewritten after every frame).
 
     Critical path: only the device commands are on it. The session is created (first manifest) by the
     writer thread while the camera takes the first frame; the frame before a move is handed to the
@@ -248,7 +249,7 @@ def acquire(out: str | Path, plan: Plan, camera: Camera, stage: Stage, light: Li
     t_start = time.monotonic()
     if resume:
         session, good, stats.retaken = _open_for_resume(out, plan, camera)
-        writer = _Writer(session, threaded=threaded_writer)
+        writer = _Writer(session, manifest_every_s=manifest_every_s, threaded=threaded_writer)
     else:
         if (out / MANIFEST).exists():
             raise SessionError(f"{out}: a session already exists here (use --resume to continue it)")
@@ -262,7 +263,7 @@ def acquire(out: str | Path, plan: Plan, camera: Camera, stage: Stage, light: Li
             return s
 
         good = set()
-        writer = _Writer(create=create, threaded=threaded_writer)
+        writer = _Writer(create=create, manifest_every_s=manifest_every_s, threaded=threaded_writer)
     todo = [s for s in plan.steps if s.file not in good]
     stats.frames_kept = plan.n_frames - len(todo)
     bar = (_Bar(total=plan.n_frames, initial=stats.frames_kept, unit="frame", desc=f"capture {plan.kind}",

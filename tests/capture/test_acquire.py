@@ -1,5 +1,6 @@
 """Sessions from plans on the simulated rig: verified, resumable, checksummed, never exposing while BUSY."""
 import json
+import time
 
 import numpy as np
 import pytest
@@ -111,3 +112,64 @@ def test_resume_with_another_plan_is_refused(rig, tmp_path):
         _run(rig, out, shots_plan(default_positions_um(2, rig.mapping)), resume=True)
     with pytest.raises(SessionError, match="already exists"):
         _run(rig, out, shots_plan(default_positions_um(1, rig.mapping)))
+
+
+def test_manifest_never_names_a_frame_that_is_not_on_disk(rig, tmp_path):
+    """At every exposure, each frame the manifest on disk lists exists with its checksum (frames are
+    written before the manifest names them), and the manifest catches up with the frames."""
+    out = tmp_path / "s"
+    plan = shots_plan(default_positions_um(3, rig.mapping), frames_per_shot=2)
+    seen = []
+
+    def check(step, rec):
+        if (out / "session.json").exists():
+            s = Session.open(out)
+            assert [s.check_frame(r) for r in s.frames] == [None] * len(s.frames)
+            seen.append(len(s.frames))
+
+    acquire(out, plan, rig.camera, rig.stage, rig.light, rig.mapping, cover=rig.cover, progress=False,
+            on_frame=check, manifest_every_s=0.0)
+    assert verify_session(out) == []
+    assert seen == sorted(seen) and max(seen) >= 3                   # listed while capturing, never unlisted
+    final = Session.open(out)
+    assert final.complete and len(final.frames) == plan.n_frames
+
+
+def test_settle_time_runs_from_idle_before_the_exposure(tmp_path):
+    """The first exposure after a move starts a full settle time after the stage reported IDLE, even
+    though the read-back and the light set-up happen inside that time."""
+    settle = 0.03
+    r = open_sim_rig(shape=(24, 32), views=(3, 3), seed=4, rig_kw={"settle_s": settle})
+    try:
+        starts = []
+        orig = r.camera.capture
+        r.camera.capture = lambda: (starts.append(time.monotonic()), orig())[1]
+        n0 = len(r.emulator._intervals)
+        plan = shots_plan(default_positions_um(3, r.mapping), darks=0)
+        acquire(tmp_path / "s", plan, r.camera, r.stage, r.light, r.mapping, cover=r.cover, progress=False)
+        ends = [b for _, b in r.emulator._intervals[n0:]]
+        assert len(starts) == 3
+        for t in starts:             # the latest move end before each exposure
+            last = max(e for e in ends if e <= t)
+            assert t - last >= settle - 1e-3
+        assert r.bench.exposed_while_moving == 0
+    finally:
+        r.close()
+
+
+def test_a_session_that_fails_before_its_first_frame_leaves_nothing(rig, tmp_path):
+    class Busy:
+        def __init__(self, s):
+            self.s = s
+
+        def __getattr__(self, k):
+            return getattr(self.s, k)
+
+        def is_busy(self):
+            return True
+
+    out = tmp_path / "s"
+    with pytest.raises(StageError, match="BUSY"):
+        acquire(out, shots_plan(default_positions_um(1, rig.mapping), darks=1), rig.camera, Busy(rig.stage),
+                rig.light, rig.mapping, cover=rig.cover, progress=False)
+    assert not (out / "session.json").exists() and rig.bench.frames_exposed == 0

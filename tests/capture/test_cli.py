@@ -24,6 +24,19 @@ def test_capture_shots_with_truth_and_verify(tmp_path, capsys):
         assert (truth / name).is_file()
     gains = np.array(json.loads((truth / "light.json").read_text())["led_gains"])
     assert gains.shape == (5, 5, 3) and 0.8 <= gains.min() < gains.max() <= 1.2
+    # the issue's "done when": lfcam reconstruct accepts the captured session (exposure 50 ms against ψ per 1 s)
+    rc = main(["reconstruct", str(out), "--calibration", str(truth / "calibration.npz"), "--method", "min-norm",
+               "--out", str(tmp_path / "rec")])
+    assert rc == 0
+    from lfio.lightfield import load
+    lf, _ = load(str(tmp_path / "rec" / "lightfield.npz"))
+    ref, _ = load(str(truth / "lightfield.npz"))
+    assert lf.shape == ref.shape == (5, 5, 24, 32, 3)
+    # the reconstruction explains the shots through ψ scaled to the shots' exposure (min-norm fits them)
+    shots, recs = s.shots()
+    pred = np.einsum("nuvhwc,uvhwc->nhw", cal.psi * recs[0].exposure / cal.exposure, lf)
+    good = ~cal.bad_pixels & (shots > 0.05).all(0)
+    assert np.median(pred[:, good] / shots[:, good]) == pytest.approx(1.0, abs=0.1)
 
 
 def test_capture_through_the_tethered_driver_and_resume(tmp_path, capsys):
