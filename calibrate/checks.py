@@ -108,6 +108,71 @@ def texture_offset(I: np.ndarray, F: np.ndarray, good: np.ndarray, period: int,
     return best[1], r0, best[0]
 
 
+def _dark_corrected_shots(session: Session):
+    """Shots ``[N, H, W]`` per unit exposure and gain, dark-corrected with the declipped darks of the session
+    (:mod:`calibrate.darkflat`), and their exposure · gain."""
+    from calibrate.darkflat import DarkModel, _find_clip
+
+    s = session.sensor
+    recs = session.by_role("shot")
+    idx = sorted({r.shot for r in recs})
+    darks = session.by_role("dark")
+    dm = DarkModel(black=float(s.black_level))
+    if darks:
+        raw = np.stack([session.read_frame(r) for r in darks]).astype(np.float64)
+        _find_clip(dm, raw)
+        dark = dm.declip(raw).mean(0)
+    else:
+        dark = float(s.black_level)
+    out, te = [], []
+    for n in idx:
+        rs = [r for r in recs if r.shot == n]
+        t = float(rs[0].exposure) * float(rs[0].gain or 1.0)
+        f = np.mean([dm.declip(session.read_frame(r).astype(np.float64)) for r in rs], axis=0)
+        out.append((f - dark) / (s.white_level - s.black_level) / t)
+        te.append((t, len(rs)))
+    return np.stack(out), te
+
+
+def consistency_offset(I: np.ndarray, F: np.ndarray, var: np.ndarray, good: np.ndarray, period: int,
+                       search: float = 2.0, step: float = 0.5) -> tuple[np.ndarray, float, float, int]:
+    """The mask shift that makes N ≥ 2 shots of one scene most consistent with the predicted flats.
+
+    A shot is ``I_n = Σ ψ_n·L``; for the (mostly Lambertian) scene, ``I_n / F_n ≈ L(x)`` on each colour's
+    sub-lattice, the *same* for every stage position n, whatever the scene's texture: the scene cancels
+    between shots and only the mask's texture in ``F_n`` remains. The statistic is the noise-weighted spread
+    over n of ``log I_n − log F_n(δ)`` (weights ``I²/var(I)``, the photon-transfer noise of the calibration),
+    i.e. a χ² over the pixels, for trial shifts δ of all predicted flats together. This works with the
+    smooth textures of interpolated optics too, where a single shot's ratio carries too little texture.
+    Returns (δ*, χ²/dof at 0, χ²/dof at δ*, dof)."""
+    N, H, W = I.shape
+    b = int(np.ceil(search)) + 3
+    inner = np.zeros((H, W), bool)
+    inner[b:H - b, b:W - b] = True
+    ok = good & inner & (I > 0).all(0) & (F > 0.05 * np.median(F[:, good])).all(0)
+    w = np.where(ok[None], I ** 2 / np.maximum(var, 1e-30), 0.0)
+    logI = np.log(np.where(ok[None], I, 1.0))
+
+    def chi2(Fs):
+        y = logI - np.log(np.where(ok[None], np.maximum(Fs, 1e-12), 1.0))
+        ybar = (w * y).sum(0) / np.maximum(w.sum(0), 1e-30)
+        return float((w * (y - ybar) ** 2).sum())
+
+    dof = int(ok.sum()) * (N - 1)
+    c0 = chi2(F)
+    best = (c0, np.zeros(2))
+    grid = np.arange(-search, search + 1e-9, step)
+    for dy in grid:
+        for dx in grid:
+            if dy == 0 and dx == 0:
+                continue
+            Fs = np.stack([_shift_mosaic(F[n], (dy, dx), period) for n in range(N)])
+            c = chi2(Fs)
+            if c < best[0]:
+                best = (c, np.array([dy, dx]))
+    return best[1], c0 / max(dof, 1), best[0] / max(dof, 1), dof
+
+
 def check_session(cal: Calibration, session: Session, cal_path: str = "calibration",
                   pos_tol_px: float = 0.5, moved_tol_px: float = 0.25) -> dict:
     """Compare a shots session with a calibration; raises on a mismatch, returns the report."""
@@ -141,6 +206,31 @@ def check_session(cal: Calibration, session: Session, cal_path: str = "calibrati
     good = ~cal.bad_pixels
     scale = np.array([float(r.exposure) * float(r.gain or 1.0) for r in recs]) / cal.exposure
     F = cal.psi.sum(axis=(1, 2, 5)) * scale[:, None, None]            # predicted flat per shot [N, H, W]
+    nm = cal.meta.get("noise_model") or {}
+    if N >= 2 and "read_var" in nm and "shot_slope" in nm and nm.get("exposure_s"):
+        # all shots together: the scene cancels between stage positions (consistency_offset)
+        P, te = _dark_corrected_shots(session)
+        Fp = cal.psi.sum(axis=(1, 2, 5))                                # per unit exposure, like P
+        t = np.array([x[0] for x in te])[:, None, None]
+        reps = np.array([x[1] for x in te])[:, None, None]
+        # the calibration's photon transfer, var(P) = a + b·P for frames at the point exposure t_p, is
+        # σ_r²/t_p² + P/(g·c·t_p) in these units; at the shots' exposure t it becomes a·t_p²/t² + b·P·t_p/t
+        tp = float(nm["exposure_s"])
+        var = (float(nm["read_var"]) * tp ** 2 / t ** 2 + float(nm["shot_slope"]) * np.clip(P, 0, None) * tp / t) / reps
+        sh, c0, c1, dof = consistency_offset(P, Fp, var, good, period)
+        # the shift must explain a clear part of the inconsistency: ≥ 3 % of χ² and ≥ 25 in total (a trial shift
+        # of a correct calibration only ever adds misalignment, so χ² at 0 is the minimum when nothing moved)
+        gain = (c0 - c1) * dof
+        moved = bool(np.abs(sh).max() >= moved_tol_px and c1 < 0.97 * c0 and gain > 25)
+        report["texture"].append({"method": "consistency of the N shots with the predicted flats (chi2/dof)",
+                                  "shift_px": sh.tolist(), "chi2_dof": c0, "chi2_dof_at_shift": c1, "dof": dof,
+                                  "moved": moved})
+        if moved:
+            report["mask_moved"] = True
+            report["messages"].append(f"the shots are consistent with the calibration's flats only with the mask "
+                                      f"shifted by {sh.tolist()} px (chi2/dof {c0:.2f} -> {c1:.2f}): the mask "
+                                      f"moved since calibration")
+        return report
     for n in range(N):
         sh, r0, r1 = texture_offset(shots[n], F[n], good, period)
         moved = bool(np.abs(sh).max() >= moved_tol_px and r1 < 0.9 * r0)

@@ -101,9 +101,10 @@ def scale_gains(P: np.ndarray, rel: np.ndarray, rel_std: np.ndarray | None, flat
                   if J > 1]
     cols = []
     for c in colours:
-        Q = P[..., c] / rel[None, :, :, None, None, c]                       # [N, U, V, H, W]
-        for b in bases:
-            cols.append(np.einsum("nuvhw,uv->nhw", Q, b).reshape(N, -1)[:, gidx].ravel())
+        Pc = np.ascontiguousarray(P[..., c]).reshape(N, U * V, -1)[:, :, gidx]  # [N, U·V, M/N]
+        Wc = np.stack([(b / rel[..., c]).ravel() for b in bases]).astype(Pc.dtype)   # [nb, U·V]
+        Xc = np.matmul(Wc[None], Pc)                                            # [N, nb, M/N]
+        cols += [Xc[:, j].ravel() for j in range(len(bases))]
     X = np.stack(cols).astype(np.float64)                                      # [C·nb, M]
     b = flat.reshape(N, -1)[:, gidx].ravel().astype(np.float64)
     AtA = X @ X.T

@@ -97,14 +97,20 @@ class _Op:
             if self.bayer:
                 sBy = [_vstack([_rows(b, a) for b in By]) for a in (0, 1)]
                 sBx = [_vstack([_rows(b, a) for b in Bx]) for a in (0, 1)]
-                split = (sBy, sBx, [b.t().coalesce() for b in sBy], [b.t().coalesce() for b in sBx])
+                # CSR with ``@``: ≈ 2–3× faster than COO ``torch.sparse.mm`` for these products (measured)
+                split = tuple([_csr(b) for b in l] for l in (sBy, sBx, [b.t().coalesce() for b in sBy],
+                                                             [b.t().coalesce() for b in sBx]))
             By, Bx = _vstack(By), _vstack(Bx)
             out[n] = (By, Bx, By.t().coalesce(), Bx.t().coalesce(), split)
         return out
 
     @staticmethod
     def squared(mats):
-        sq = lambda b: torch.sparse_coo_tensor(b.indices(), b.values() ** 2, b.shape, check_invariants=False).coalesce()
+        def sq(b):
+            if b.layout == torch.sparse_csr:
+                return torch.sparse_csr_tensor(b.crow_indices(), b.col_indices(), b.values() ** 2, b.shape,
+                                               check_invariants=False)
+            return torch.sparse_coo_tensor(b.indices(), b.values() ** 2, b.shape, check_invariants=False).coalesce()
         return {n: tuple(sq(b) for b in m[:4]) + ((None if m[4] is None else tuple([sq(b) for b in l] for l in m[4])),)
                 for n, m in mats.items()}
 
@@ -148,11 +154,11 @@ class _Op:
         for a in (0, 1):
             cols = [int(self.tile_c[a, 0]), int(self.tile_c[a, 1])]
             uc = sorted(set(cols))
-            t = torch.sparse.mm(sBy[a], m[:, :, uc].reshape(Hm, Wm * len(uc)))             # [U·H_a, Wm·c]
+            t = sBy[a] @ m[:, :, uc].reshape(Hm, Wm * len(uc))                              # [U·H_a, Wm·c]
             t = t.reshape(U * self.Hp[a], Wm, len(uc)).permute(1, 2, 0)                       # [Wm, c, U·H_a]
             for b in (0, 1):
                 tb = t[:, uc.index(cols[b])].contiguous()                                      # [Wm, U·H_a]
-                out.append(torch.sparse.mm(sBx[b], tb).reshape(-1))                          # [V·W_b · U·H_a]
+                out.append((sBx[b] @ tb).reshape(-1))                                          # [V·W_b · U·H_a]
         return torch.cat(out)
 
     def _adjoint_bayer(self, z: torch.Tensor, split, acc: torch.Tensor) -> None:
@@ -169,9 +175,9 @@ class _Op:
                 n = V * self.Wp[b] * U * self.Hp[a]
                 blk = z[pos:pos + n].reshape(V * self.Wp[b], U * self.Hp[a])
                 pos += n
-                t[:, uc.index(cols[b])] += torch.sparse.mm(sBxT[b], blk)                   # [Wm, U·H_a]
+                t[:, uc.index(cols[b])] += sBxT[b] @ blk                                       # [Wm, U·H_a]
             t = t.permute(2, 0, 1).reshape(U * self.Hp[a], Wm * len(uc))
-            acc[:, :, uc] += torch.sparse.mm(sByT[a], t).reshape(Hm, Wm, len(uc))
+            acc[:, :, uc] += (sByT[a] @ t).reshape(Hm, Wm, len(uc))
 
     def _stacked(self, m: torch.Tensor, mats_n) -> torch.Tensor:
         """``B m`` for every view of one shot as ``[V·W, U·H·3]``."""
@@ -240,6 +246,14 @@ def _vstack(mats: list[torch.Tensor]) -> torch.Tensor:
     idx = torch.cat([b.indices() + torch.tensor([[j * h], [0]]) for j, b in enumerate(mats)], 1)
     val = torch.cat([b.values() for b in mats])
     return torch.sparse_coo_tensor(idx, val, (len(mats) * h, w), check_invariants=False).coalesce()
+
+
+def _csr(b: torch.Tensor) -> torch.Tensor:
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="Sparse CSR tensor support is in beta")
+        return b.to_sparse_csr()
 
 
 def _rows(b: torch.Tensor, parity: int) -> torch.Tensor:
@@ -354,8 +368,8 @@ class ParametricFitter:
         self.fit_gains = fit_gains
         self.k = torch.ones(U, V, 3)
         self.log = log or (lambda *a: None)
-        self.joint = __import__("os").environ.get("CAL_JOINT", "1") == "1"
-        self.joint_steps = int(__import__("os").environ.get("CAL_JSTEPS", 1))
+        self.joint = True            # joint Gauss–Newton step (joint_step) instead of alternating m / k / r
+        self.joint_steps = 1
 
     def _setup(self, geometry: om.MaskGeometry, slack: int = 4):
         U, V = self.views
@@ -625,7 +639,7 @@ class ParametricFitter:
         return self.solve_response(m, mats)
 
     def fit(self, init: om.MaskGeometry, outer: int = 6, registration: dict | None = None,
-            mask0: np.ndarray | None = None, response0: np.ndarray | None = None, first_iters: int = 40,
+            mask0: np.ndarray | None = None, response0: np.ndarray | None = None, first_iters: int = 25,
             inner: int = 15, polish: int = 0, gains0: np.ndarray | None = None,
             history0: list | None = None) -> ParametricModel:
         """Alternate mask / gains / response with Levenberg–Marquardt geometry steps (``outer`` of them),
@@ -726,7 +740,7 @@ def fit(psi: np.ndarray, good: np.ndarray, cfa: np.ndarray, kinds=("pinhole", "i
         log(f"  registration: view shift {init.view_shift}, offsets {init.offsets}")
     best, scores, best_f = None, {}, None
     # with several kinds, a short fit of each (``screen`` geometry steps) picks the kind; the winner goes on
-    screen = outer if len(kinds) == 1 else min(2, outer)
+    screen = outer if len(kinds) == 1 else min(1, outer)
     for kind in kinds:
         f = ParametricFitter(psi, good, cfa, kind=kind, log=log, fit_gains=fit_gains)
         if warm is not None and warm.kind == kind:

@@ -89,7 +89,7 @@ def calibrate(path, model: str = "auto", log=print, kinds: tuple[str, ...] | Non
     crop = lambda a: np.ascontiguousarray(a[..., box[0], box[1], :])
     fit_src = pd.split[0] if model == "auto" else P
     par_c, scores, fit_c = parametric.fit(crop(fit_src), good[box], cfa[box], kinds=kinds, fit_gains=True,
-                                          log=log, outer=6)
+                                          log=log, outer=4)
     tm["crop_fit_s"] = time.time() - t0 - sum(tm.values())
     g_flat = None
     if par_c.residual_rms < GAIN_MODEL_MAX_RESIDUAL:
@@ -176,7 +176,9 @@ def calibrate(path, model: str = "auto", log=print, kinds: tuple[str, ...] | Non
         "residuals": {"flat_field_rms": fres, "led_gain_solve_rms": g.residual_rms,
                       "held_out": selection,
                       "parametric_fit_rms": None if par is None else par.residual_rms},
-        "led_gains": g.to_json(), "noise_model": pd.noise.to_json(), "repeats": pd.repeats,
+        "led_gains": g.to_json(), "noise_model": {**pd.noise.to_json(), "exposure_s": float(cs.points[0].exposure) * float(cs.points[0].gain or 1.0),
+                        "units": "var(P) = read_var + shot_slope * P for one point frame at exposure_s (P per s)"},
+        "repeats": pd.repeats,
         "outliers": {"rejected_sample_fraction": pd.rejected_fraction, "dropped_frames": pd.dropped},
         "bad_pixels": {"hot": int(hot.sum()), "dead": int(ff.dead.sum()), "saturated": int((ff.saturated | pd.saturated).sum())},
         "repeatability": rep, "warnings": warnings,

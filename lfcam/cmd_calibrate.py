@@ -51,8 +51,12 @@ def run(a: argparse.Namespace) -> int:
             d = f"{p['diff_px']:.3f} mask px" if p["diff_px"] is not None else f"{p['diff_um']:.3f} µm"
             log(f"shot {p['shot']}: stage {d} from the calibrated position")
         for t in rep["texture"]:
-            log(f"shot {t['shot']}: mask texture offset {t['shift_px']} px "
-                f"(roughness {t['roughness']:.3g} -> {t['roughness_at_shift']:.3g})")
+            if "chi2_dof" in t:
+                log(f"all shots: best mask shift {t['shift_px']} px (chi2/dof {t['chi2_dof']:.3f} at 0 -> "
+                    f"{t['chi2_dof_at_shift']:.3f}, {t['dof']} dof)")
+            else:
+                log(f"shot {t['shot']}: mask texture offset {t['shift_px']} px "
+                    f"(roughness {t['roughness']:.3g} -> {t['roughness_at_shift']:.3g})")
         for m in rep["messages"]:
             log(m)
         if rep["mask_moved"]:

@@ -9,7 +9,7 @@ VIEWS = (3, 3)
 
 
 def make_sessions(root, model="pinhole", seed=3, repeats=3, n_shots=2, bench_patch=None, shots=True,
-                  moved_um=0.0, exposure=None, **bench_kw):
+                  moved_um=0.0, exposure=None, shots_exposure=0.02, **bench_kw):
     from capture.acquire import acquire
     from capture.plans import calibration_plan, default_positions_um, shots_plan
     from sim_device.rig import open_sim_rig
@@ -29,7 +29,7 @@ def make_sessions(root, model="pinhole", seed=3, repeats=3, n_shots=2, bench_pat
             rig.bench.covered = False
             z = rig.bench.mask_zero_um
             rig.bench.mask_zero_um = (z[0] + moved_um, z[1])       # the mask slipped in its holder
-            out["shots"] = acquire(root / "shots", shots_plan(pos, 0.02), rig.camera, rig.stage, rig.light,
+            out["shots"] = acquire(root / "shots", shots_plan(pos, shots_exposure), rig.camera, rig.stage, rig.light,
                                    rig.mapping, progress=False, cover=rig.cover).root
     return out
 

@@ -63,3 +63,27 @@ def test_check_flags_a_moved_mask(pinhole_bench, tmp_path):
                  "--out", str(out), "--quiet"]) == 0
     moved = make_sessions(tmp_path / "moved", model="pinhole", moved_um=10.0, repeats=1)   # 1 mask pixel
     assert main(["calibrate", "--check", str(out), str(moved["shots"])]) == 1
+
+
+def test_check_on_scene_shots_with_interpolated_optics(tmp_path):
+    """--check on scene shots: the N shots must agree with each other through the predicted flats; a mask
+    moved by 1 mask px is found with the smooth textures of interpolated optics too."""
+    from calibrate.checks import check_session, texture_offset
+    from calibrate.pipeline import calibrate
+    from lfio.session import Session
+
+    s = make_sessions(tmp_path / "ok", model="interpolated", seed=4, repeats=2, shots_exposure=0.2)
+    cal, _ = calibrate(s["cal"], model="per-pixel", log=lambda *a: None)
+    rep = check_session(cal, Session.open(s["shots"]))
+    assert not rep["mask_moved"], rep["texture"]
+    assert rep["texture"][0]["chi2_dof"] < 3
+    moved = make_sessions(tmp_path / "moved", model="interpolated", seed=4, repeats=1, moved_um=10.0,
+                          shots_exposure=0.2)
+    rep = check_session(cal, Session.open(moved["shots"]))
+    assert rep["mask_moved"], rep["texture"]
+    assert rep["texture"][0]["shift_px"] == [1.0, 0.0]         # the mask slipped by 1 mask px = 1 px along rows
+    # the single-shot roughness test it replaces sees nothing here (its best shift is spurious, < 1 % gain)
+    shots, recs = Session.open(moved["shots"]).shots()
+    F = cal.psi.sum(axis=(1, 2, 5)) * float(recs[0].exposure)
+    _, r0, r1 = texture_offset(shots[0], F[0], ~cal.bad_pixels, 2)
+    assert r1 > 0.97 * r0
