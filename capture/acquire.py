@@ -6,16 +6,21 @@ Guarantees:
   lists it; the manifest is replaced atomically (batched: at most ``manifest_every_s`` behind the frames,
   and always at the end or on Ctrl-C), so an interrupted session can be verified and resumed;
 * the stage is moved only when the position changes, and the camera never exposes while the stage is
-  BUSY: :meth:`Stage.wait_idle` (IDLE + settle) after every move and one more ``is_busy()`` check
-  right before the first exposure after each move (nothing moves the stage between frames at one
-  position, so later frames there skip that serial round trip);
+  BUSY: after every move :meth:`Stage.wait_idle` (every axis IDLE, faults raise), then the settle time
+  counted from that IDLE (the read-back, cover, light and exposure set-up run inside it), then one more
+  ``is_busy()`` check right before the first exposure there (nothing moves the stage between frames at
+  one position, so later frames there skip that serial round trip);
 * each FrameRecord carries ``stage = {"commanded": [µm], "measured": [µm] read back after the move,
   "mask_px": [px]}``, the light state, exposure, gain, sha256 and time;
 * ``resume=True`` reopens the session, checks it was started with the same plan, keeps every listed
   frame whose checksum is good, and retakes the rest (missing, corrupt, or never listed).
 
-Frames are written by one background thread while the camera exposes the next frame, so file I/O
-does not add to the wall time.
+Only device commands are on the critical path. One background thread does the file work (creating
+the session, which it starts during the first exposure; each frame's TIFF and sha256; the batched
+manifest), while the camera exposes the next frame or the stage travels: the last frame before a move
+is handed over once the move commands are out, so that work never delays a serial reply. A new session
+that fails before its first exposure leaves no directory behind. The manifest is written once more at
+the end, marked complete.
 """
 from __future__ import annotations
 
@@ -344,6 +349,7 @@ def acquire(out: str | Path, plan: Plan, camera: Camera, stage: Stage, light: Li
         light.off()
     except Exception:
         pass
+    writer.start()                 # (a plan with nothing to take still gets its session)
     session = writer.close(complete=True)
     bar.close()
     stats.wall_s = time.monotonic() - t_start

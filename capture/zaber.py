@@ -170,6 +170,7 @@ class ZaberStage:
         self.reconnects = 0
         self.device_info: dict = {}
         self._limits: list[tuple[int, int]] = []
+        self._rest_steps: list[int] | None = None   # position read back at rest, no command since
         if connect:
             self.connect()
 
@@ -223,6 +224,7 @@ class ZaberStage:
                 self._ser.close()
         except Exception:
             pass
+        self._rest_steps = None
         self._ser = self._open_serial()
         self._ser.reset_input_buffer()
         self._command(0, "", retry=False)
@@ -247,10 +249,17 @@ class ZaberStage:
         return line.decode("ascii", "replace")
 
     def _exchange(self, axis: int, command: str) -> Reply:
+        return self._exchange_many([(axis, command)])[0]
+
+    def _exchange_many(self, items: list[tuple[int, str]]) -> list[Reply]:
+        """Send the commands back to back (one write), then collect their replies by message id: one
+        round trip for several axes' commands."""
         import serial
-        mid = self._next_id
-        self._next_id = (self._next_id + 1) % 100
-        msg = format_command(self.device, axis, command, mid, self.use_checksums)
+        mids, msg = [], b""
+        for axis, command in items:
+            mids.append(self._next_id)
+            msg += format_command(self.device, axis, command, self._next_id, self.use_checksums)
+            self._next_id = (self._next_id + 1) % 100
         if self._ser is None or not self._ser.is_open:
             raise StageError(f"stage {self.port}: port is closed")
         try:
@@ -258,14 +267,18 @@ class ZaberStage:
         except (serial.SerialException, OSError) as e:
             raise StageError(f"stage {self.port}: write failed ({e})") from None
         deadline = time.monotonic() + self.timeout_s
-        while True:
+        got: dict[int, Reply] = {}
+        while len(got) < len(mids):
             r = parse_reply(self._readline())
             if r.kind == "!":
                 self.alerts.append(r)
-            elif r.kind == "@" and r.device == self.device and r.message_id == mid:
-                return r
+            elif r.kind == "@" and r.device == self.device and r.message_id in mids:
+                got[r.message_id] = r
+                continue
             if time.monotonic() > deadline:
-                raise DeviceTimeout(f"stage {self.port}: no reply to {command!r} within {self.timeout_s:g} s")
+                what = items[0][1] if len(items) == 1 else f"{len(items)} commands"
+                raise DeviceTimeout(f"stage {self.port}: no reply to {what!r} within {self.timeout_s:g} s")
+        return [got[m] for m in mids]
 
     def _command(self, axis: int, command: str, retry: bool = True) -> Reply:
         """Send one command and return its reply; RJ → :class:`StageRejected`.
@@ -273,8 +286,14 @@ class ZaberStage:
         ``retry``: on a timeout or port error, reconnect once and send again (only for
         idempotent commands; ``move rel`` is never retried).
         """
+        return self._commands([(axis, command)], retry)[0]
+
+    def _commands(self, items: list[tuple[int, str]], retry: bool = True) -> list[Reply]:
+        """:meth:`_command` for several commands sent in one write (e.g. one ``move abs`` per axis)."""
+        if any(c and not c.startswith("get ") for _, c in items):
+            self._rest_steps = None            # anything but a query may change where the stage is
         try:
-            r = self._exchange(axis, command)
+            replies = self._exchange_many(items)
         except (StageError, DeviceTimeout) as e:
             if not retry or isinstance(e, (StageRejected, StageFault)):
                 raise
@@ -282,15 +301,18 @@ class ZaberStage:
                 self.reconnect()
             except (StageError, DeviceTimeout) as e2:
                 raise type(e)(f"{e}; reconnecting failed: {e2}") from None
-            r = self._exchange(axis, command)
-        if r.rejected:
-            reason = r.data.split()[0] if r.data else ""
-            hint = REJECT_REASONS.get(reason, "unknown reason")
-            if r.warning == "WR":
-                hint += "; the axis is not homed (home it first)"
-            raise StageRejected(f"stage {self.port}: command {command!r} on axis {axis} rejected: "
-                                f"{reason or '?'} ({hint})", reason)
-        return r
+            replies = self._exchange_many(items)
+        for (axis, command), r in zip(items, replies):
+            if r.rejected:
+                reason = r.data.split()[0] if r.data else ""
+                hint = REJECT_REASONS.get(reason, "unknown reason")
+                if r.warning == "WR":
+                    hint += "; the axis is not homed (home it first)"
+                raise StageRejected(f"stage {self.port}: command {command!r} on axis {axis} rejected: "
+                                    f"{reason or '?'} ({hint})", reason)
+            if r.busy or r.warning in ("WM", "NC"):
+                self._rest_steps = None        # moving, displaced while stationary, or under manual control
+        return replies
 
     def _get(self, axis: int, setting: str) -> str:
         return self._command(axis, f"get {setting}").data
@@ -324,12 +346,17 @@ class ZaberStage:
         return [int(round(p / r)) for p, r in zip(pos_um, self._res)]
 
     def position_steps(self) -> list[int]:
-        r = self._command(0, "get pos")
+        return self._positions(self._command(0, "get pos"))
+
+    def _positions(self, r: Reply) -> list[int]:
         vals = r.values
         try:
-            return [int(vals[a - 1]) for a in self._axes]
+            steps = [int(vals[a - 1]) for a in self._axes]
         except (IndexError, ValueError):
             raise StageError(f"stage {self.port}: unexpected position reply {r.raw!r}") from None
+        if not r.busy and r.warning not in ("WM", "NC"):
+            self._rest_steps = steps
+        return steps
 
     def position(self) -> tuple[float, ...]:
         return tuple(s * r for s, r in zip(self.position_steps(), self._res))
@@ -350,9 +377,10 @@ class ZaberStage:
         timeout = self.move_timeout_s if timeout is None else timeout
         deadline = time.monotonic() + timeout
         while True:
-            r = self._command(0, "")
+            r = self._command(0, "get pos")      # status + flags, and the position once IDLE
             self._raise_on_fault(r)
             if not r.busy:
+                self._positions(r)
                 if r.warning == "NI":
                     raise StageError(f"stage {self.port}: the move was interrupted (NI) before reaching its target")
                 break
@@ -379,14 +407,13 @@ class ZaberStage:
                                  f"{lo * r:.3f}..{hi * r:.3f} µm")
 
     def _move_steps(self, steps: list[int]) -> None:
-        for a, s in zip(self._axes, steps):
-            self._command(a, f"move abs {s}")
+        self._commands([(a, f"move abs {s}") for a, s in zip(self._axes, steps)])   # every axis at once
 
     def move_abs(self, pos_um, wait: bool = True) -> None:
         target = self.to_steps(pos_um)
         self._check_limits(target)
-        if self.anti_backlash_um > 0:
-            cur = self.position_steps()
+        if self.anti_backlash_um > 0:     # the direction of approach: from the rest position read back last
+            cur = self._rest_steps if self._rest_steps is not None else self.position_steps()
             over = [max(lo, t - int(round(self.anti_backlash_um / r))) if t < c else t
                     for t, c, r, (lo, _) in zip(target, cur, self._res, self._limits)]
             if over != target:

@@ -136,3 +136,20 @@ def test_anti_backlash_gives_the_same_carriage_position(emu):
 def test_wrong_port_is_a_clear_error(tmp_path):
     with pytest.raises(StageError, match="cannot open"):
         ZaberStage(str(tmp_path / "nope"))
+
+
+def test_moves_send_every_axis_at_once_and_reuse_the_rest_position(stage, emu):
+    stage.move_abs((500.0, 530.0))
+    n = len(emu.log)
+    stage.move_abs((400.0, 430.0))                 # from above: an anti-backlash approach from below
+    new = emu.log[n:]
+    first = next(i for i, line in enumerate(new) if "move abs" in line)
+    assert not any("get pos" in line for line in new[:first])     # direction from the read-back at rest
+    assert "move abs" in new[first + 1]                             # the other axis' command right behind
+    assert stage.position() == pytest.approx((400.0, 430.0), abs=5 * RES)
+    stage.command(1, f"move abs {int(300.0 / RES)}")                # a raw command: the rest position is
+    assert stage._rest_steps is None                                # forgotten, re-read before the next move
+    stage.wait_idle()
+    n = len(emu.log)
+    stage.move_abs((250.0, 250.0))
+    assert stage.position() == pytest.approx((250.0, 250.0), abs=5 * RES)
