@@ -549,11 +549,14 @@ class ParametricFitter:
         fg = self.fit_gains
         F0 = op.forward(m, mats, None)                                  # CFA·B m at the entries [N, U, V, K]
         rs = self.r[pix]
-        ks = self.k[:, :, cidx] if fg else torch.ones(U, V, op.K)
-        sc = rs * ks
+        if fg:
+            ks = self.k[:, :, cidx]
+            sc = rs * ks
+            Fk, Fr = F0 * ks, F0 * rs
+        else:                                                           # ψ absolute: no gains to fit
+            sc, Fk, Fr = rs, F0, None
         res = self.D - F0 * sc
         c0 = float((res.double() ** 2).sum())
-        Fk, Fr = F0 * ks, F0 * rs
 
         def kgather(dk):
             return dk[:, :, cidx]
