@@ -27,7 +27,9 @@ def configure(p: argparse.ArgumentParser) -> None:
                    help="weights for cf-hqs/ss-hqs: a shipped model name or a .safetensors path "
                         "(default: the shipped model for the session's N)")
     p.add_argument("--device", default="cpu", help="cpu or cuda (default cpu)")
-    p.add_argument("--tile", type=int, default=256, help="tile core size in pixels (memory vs speed; default 256)")
+    p.add_argument("--tile", type=int, default=0,
+                   help="tile core size in pixels, even (memory vs speed); default 0 = the whole image up to "
+                        "1 Mpixel, else 512")
     p.add_argument("--out", required=True, help="output folder")
 
 
@@ -38,6 +40,8 @@ def run(a: argparse.Namespace) -> int:
     from recon.methods import make_method
     from recon.models import ModelError
 
+    if a.tile < 0 or a.tile % 2:
+        raise UserError(f"--tile {a.tile}: must be an even number of pixels (or 0 for automatic)")
     if a.device.startswith("cuda") and not torch.cuda.is_available():
         raise UserError("--device cuda: no CUDA device is available here")
     times = {}

@@ -17,7 +17,7 @@ from lfio import calibration as calib_io
 from lfio.atomic import atomic_path
 from lfio.lightfield import save_npz, write_views
 from lfio.session import Session, SessionError
-from recon.tiling import reconstruct_tiled
+from recon.tiling import auto_tile, reconstruct_tiled
 
 
 @dataclass
@@ -81,8 +81,9 @@ def load_inputs(session_dir: str | Path, calibration_path: str | Path) -> Inputs
     return Inputs(shots=shots, psi=psi, meta=meta)
 
 
-def run(method, inputs: Inputs, device: str = "cpu", tile: int = 256, progress=None) -> np.ndarray:
-    """Reconstruct ``[U, V, H, W, 3]`` with ``method`` over tiles of ``tile`` pixels."""
+def run(method, inputs: Inputs, device: str = "cpu", tile: int = 0, progress=None) -> np.ndarray:
+    """Reconstruct ``[U, V, H, W, 3]`` with ``method`` over tiles of ``tile`` pixels (0: automatic)."""
+    tile = tile or auto_tile(inputs.shots.shape[1:])
     return reconstruct_tiled(method, torch.from_numpy(inputs.shots), torch.from_numpy(inputs.psi),
                              margin=method.margin, tile=tile, device=device, progress=progress)
 

@@ -16,6 +16,16 @@ from optics.layout import channels_to_lf, psi_to_channels
 Reconstructor = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
 
 
+def auto_tile(shape: tuple[int, int], max_pixels: int = 2 ** 20, tile: int = 512) -> int:
+    """Tile core size for a sensor ``shape``: the whole image up to ``max_pixels`` (no overlap
+    work at all), else ``tile`` (memory then stays bounded by the tile, not the sensor)."""
+    H, W = shape
+    if H * W <= max_pixels:
+        m = max(H, W)
+        return m + m % 2
+    return tile
+
+
 def _starts(n: int, core: int) -> list[int]:
     return list(range(0, n, core)) if n > core else [0]
 
