@@ -102,6 +102,7 @@ class _Writer:
         self.manifest_writes = 0
         self._create = create
         self.started = False
+        self.closing = False    # set before the last frame: close() writes the manifest right after it
         if threaded:            # idle until the first job
             self.t = threading.Thread(target=self._run, name="session-writer", daemon=True)
             self.t.start()
@@ -127,7 +128,8 @@ class _Writer:
             return
         _, data, record = item
         self.session.add_frame(data, record, write_manifest=False)
-        if not self.threaded or (self.q.empty() and time.monotonic() - self._last_manifest >= self.every):
+        if not self.threaded or (not self.closing and self.q.empty()
+                                 and time.monotonic() - self._last_manifest >= self.every):
             self._write_manifest()
 
     def _run(self) -> None:
@@ -344,6 +346,7 @@ def acquire(out: str | Path, plan: Plan, camera: Camera, stage: Stage, light: Li
         finally:
             bar.close()
         raise
+    writer.closing = True
     flush()
     try:
         light.off()

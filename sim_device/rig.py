@@ -107,6 +107,9 @@ class SimRig:
                 return
             if self._prefetch_ev.is_set():
                 continue
+            stage = getattr(self, "stage", None)
+            if stage is not None and stage.anti_backlash_um > 0 and self.emulator.moving_down():
+                continue                # the overshoot leg: the driver approaches every target from below
             try:
                 self.bench.prefetch_psi(self.emulator.final_true_position_steps())
             except Exception:           # noqa: BLE001 (the frame will compute it, and report any error)

@@ -100,6 +100,14 @@ class ZaberEmulator:
                 out.append((a.target + a.noise if a.moving else a.motor) + a.carriage_offset)
             return out
 
+    def moving_down(self) -> bool:
+        """Whether an axis is now moving towards lower step counts."""
+        with self._lock:
+            now = time.monotonic()
+            for a in self.ax:
+                self._update(a, now)
+            return any(a.moving and a.target < a.start for a in self.ax)
+
     def motor_position_steps(self) -> list[float]:
         with self._lock:
             now = time.monotonic()
