@@ -4,8 +4,11 @@ The floor is what the hardware cannot avoid: Σ exposure times + Σ stage move d
 emulator's velocity/acceleration profile gives them, anti-backlash approach moves included) +
 one settle time per position. Overhead = wall / floor − 1 (target ≤ 5 %).
 
-    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/capture.py            # 3-shot session + full calibration plan
-    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/capture.py --quick    # smaller calibration plan
+    OMP_NUM_THREADS=1 nice -n 10 .venv/bin/python benchmarks/capture.py            # 3-shot session + full calibration plan
+    OMP_NUM_THREADS=1 nice -n 10 .venv/bin/python benchmarks/capture.py --quick    # smaller calibration plan
+
+Wall = the acquire() call (session creation to the complete manifest), one session per process as the CLI
+runs it; report the median of several runs (a loaded machine adds wake-up latency). See docs/capture.md.
 """
 from __future__ import annotations
 
