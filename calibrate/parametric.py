@@ -143,6 +143,11 @@ class _Op:
             vv = np.arange(V)[None, :, None] * (Wb * U * Ha)[None, None, :]
             self._gather_b = torch.as_tensor((base[None, None, :] + uu + vv).reshape(-1))
             self._bayer_sizes = sizes
+            # the inverse map for the transpose: block position → entry (or a trailing zero slot), so that the
+            # scatter is a gather too (index_select is ≈ 2× faster than index_copy_ here)
+            inv = torch.full((int(sum(sizes)),), self._gather_b.numel(), dtype=torch.long)
+            inv[self._gather_b] = torch.arange(self._gather_b.numel())
+            self._scatter_b = inv
         return self._gather_b
 
     def _forward_bayer(self, m: torch.Tensor, split) -> torch.Tensor:
@@ -154,7 +159,8 @@ class _Op:
         for a in (0, 1):
             cols = [int(self.tile_c[a, 0]), int(self.tile_c[a, 1])]
             uc = sorted(set(cols))
-            t = sBy[a] @ m[:, :, uc].reshape(Hm, Wm * len(uc))                              # [U·H_a, Wm·c]
+            mc = m[:, :, uc[0]:uc[-1] + 1] if uc[-1] - uc[0] == len(uc) - 1 else m[:, :, uc]
+            t = sBy[a] @ mc.reshape(Hm, Wm * len(uc))                                       # [U·H_a, Wm·c]
             t = t.reshape(U * self.Hp[a], Wm, len(uc)).permute(1, 2, 0)                       # [Wm, c, U·H_a]
             for b in (0, 1):
                 tb = t[:, uc.index(cols[b])].contiguous()                                      # [Wm, U·H_a]
@@ -177,7 +183,10 @@ class _Op:
                 pos += n
                 t[:, uc.index(cols[b])] += sBxT[b] @ blk                                       # [Wm, U·H_a]
             t = t.permute(2, 0, 1).reshape(U * self.Hp[a], Wm * len(uc))
-            acc[:, :, uc] += (sByT[a] @ t).reshape(Hm, Wm, len(uc))
+            if uc[-1] - uc[0] == len(uc) - 1:
+                acc[:, :, uc[0]:uc[-1] + 1] += (sByT[a] @ t).reshape(Hm, Wm, len(uc))
+            else:
+                acc[:, :, uc] += (sByT[a] @ t).reshape(Hm, Wm, len(uc))
 
     def _stacked(self, m: torch.Tensor, mats_n) -> torch.Tensor:
         """``B m`` for every view of one shot as ``[V·W, U·H·3]``."""
@@ -213,10 +222,10 @@ class _Op:
         f = self._factor(scale)
         if self.bayer and all(mats[n][4] is not None for n in mats):
             acc = torch.zeros(Hm, Wm, 3)
-            g = self.gather_bayer
+            _ = self.gather_bayer
+            zero = torch.zeros(1)
             for i, n in enumerate(sorted(mats)):
-                z = torch.zeros(sum(self._bayer_sizes))
-                z.index_copy_(0, g, (res[i] * f).reshape(-1))
+                z = torch.index_select(torch.cat([(res[i] * f).reshape(-1), zero]), 0, self._scatter_b)
                 self._adjoint_bayer(z, mats[n][4], acc)
             return acc
         acc = torch.zeros(Hm, Wm * 3)
