@@ -1,7 +1,7 @@
 """Open real devices from command-line specs (no simulator here: see ``lfcam.cmd_capture`` for ``sim``).
 
 * camera: ``opencv:INDEX`` or ``tethered:FOLDER``;
-* stage: ``serial:PORT`` (Zaber ASCII);
+* stage: ``serial:PORT`` or ``serial:auto`` (the first port where a Zaber ASCII device answers);
 * light: ``hid`` or ``hid:VID:PID`` (hex), or ``none``.
 """
 from __future__ import annotations
@@ -32,10 +32,38 @@ def open_stage(spec: str, *, resolution_um: float = 0.047625, settle_s: float = 
                axes: tuple[int, int] = (1, 2), anti_backlash_um: float = 5.0):
     kind, _, arg = spec.partition(":")
     if kind != "serial" or not arg:
-        raise DeviceError(f"unknown stage {spec!r}: expected sim or serial:PORT (e.g. serial:/dev/ttyUSB0)")
+        raise DeviceError(f"unknown stage {spec!r}: expected sim, serial:PORT (e.g. serial:/dev/ttyUSB0) "
+                          f"or serial:auto")
     from capture.zaber import ZaberStage
-    return ZaberStage(arg, device=device, axes=axes, resolution_um=resolution_um, settle_s=settle_s,
-                      anti_backlash_um=anti_backlash_um)
+    kw = dict(device=device, axes=axes, resolution_um=resolution_um, settle_s=settle_s,
+              anti_backlash_um=anti_backlash_um)
+    if arg == "auto":
+        return detect_stage(**kw)
+    return ZaberStage(arg, **kw)
+
+
+def detect_stage(ports: list[str] | None = None, probe_timeout_s: float = 0.3, **kw):
+    """The first serial port with a Zaber ASCII device answering (``serial:auto``): each port is opened and
+    asked ``get system.axiscount``; ports that fail or stay silent are skipped. ``ports`` defaults to
+    pyserial's ``serial.tools.list_ports.comports()``."""
+    from capture.zaber import ZaberStage
+
+    if ports is None:
+        from serial.tools import list_ports
+        ports = [p.device for p in list_ports.comports()]
+    timeout = kw.pop("timeout_s", 1.0)
+    tried = []
+    for port in ports:
+        try:
+            stage = ZaberStage(port, timeout_s=probe_timeout_s, **kw)
+        except DeviceError as e:
+            tried.append(f"{port} ({str(e).split(': ', 1)[-1][:60]})")
+            continue
+        stage.timeout_s = timeout                     # the probe's short timeout was for silent ports only
+        stage._ser.timeout = stage._ser.write_timeout = timeout
+        return stage
+    raise DeviceError("no Zaber ASCII stage found on " + (", ".join(tried) if tried else "any serial port")
+                      + "; give the port with --stage serial:PORT")
 
 
 def parse_hid_spec(spec: str) -> tuple[int, int]:

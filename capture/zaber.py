@@ -189,8 +189,16 @@ class ZaberStage:
         return ser
 
     def connect(self) -> None:
-        """Open the port, check a Zaber device answers, read its axes and limits, home if needed."""
+        """Open the port, check a Zaber device answers, read its axes and limits, home if needed (the port
+        is closed again when any of that fails)."""
         self._ser = self._open_serial()
+        try:
+            self._connect()
+        except BaseException:
+            self.close()
+            raise
+
+    def _connect(self) -> None:
         self._ser.reset_input_buffer()
         r = self._command(0, "get system.axiscount", retry=False)
         try:

@@ -8,7 +8,7 @@ Plans:
 Devices (the simulated bench needs all three simulated; its camera can be read through the real
 OpenCV or tethered-RAW drivers with sim:opencv / sim:tethered):
   --camera sim | sim:opencv | sim:tethered | opencv:INDEX | tethered:FOLDER
-  --stage  sim | serial:PORT            (Zaber ASCII, 115200 8N1)
+  --stage  sim | serial:PORT | serial:auto   (Zaber ASCII, 115200 8N1; auto: first port that answers)
   --light  sim | hid | hid:VID:PID | none   (blink(1)-style HID, default 27b8:01ed)
 
 Stage positions are micrometres "ROW,COL" (--positions 500,500 530,530); the mask offset is
@@ -50,7 +50,7 @@ def _size(text: str) -> tuple[int, int]:
 
 def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--camera", default="sim", help="sim | sim:opencv | sim:tethered | opencv:INDEX | tethered:FOLDER")
-    p.add_argument("--stage", default="sim", help="sim | serial:PORT")
+    p.add_argument("--stage", default="sim", help="sim | serial:PORT | serial:auto")
     p.add_argument("--light", default="sim", help="sim | hid | hid:VID:PID | none")
     p.add_argument("--plan", choices=("shots", "calibration"), default="shots")
     p.add_argument("--shots", type=int, default=None, help="number of mask positions N (default 1, or len(--positions))")

@@ -153,3 +153,24 @@ def test_moves_send_every_axis_at_once_and_reuse_the_rest_position(stage, emu):
     n = len(emu.log)
     stage.move_abs((250.0, 250.0))
     assert stage.position() == pytest.approx((250.0, 250.0), abs=5 * RES)
+
+
+def test_serial_auto_finds_the_stage_among_other_ports(emu, tmp_path):
+    """``--stage serial:auto``: a missing port and a silent one are skipped, the emulator found."""
+    from capture.devices import DeviceError
+    from capture.open import detect_stage, open_stage
+
+    silent = ZaberEmulator(seed=1)
+    silent.unresponsive = True
+    try:
+        s = detect_stage([str(tmp_path / "nope"), silent.port, emu.port], probe_timeout_s=0.1,
+                         resolution_um=RES, settle_s=0.0)
+        assert s.port == emu.port and s.timeout_s == 1.0 and s._ser.timeout == 1.0
+        assert s.position() == pytest.approx((0.0, 0.0), abs=RES)
+        s.close()
+        with pytest.raises(DeviceError, match="no Zaber ASCII stage found on .*nope.*no reply"):
+            detect_stage([str(tmp_path / "nope"), silent.port], probe_timeout_s=0.1)
+    finally:
+        silent.close()
+    with pytest.raises(DeviceError, match="serial:auto"):
+        open_stage("usb:1")
