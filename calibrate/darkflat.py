@@ -49,8 +49,19 @@ class DarkModel:
         """A frame (DN) with its zero-clipped samples replaced by the conditional mean below the clip."""
         if self.clip_level is None:
             return dn
-        dn = np.asarray(dn, np.float64)
-        return np.where(dn <= self.clip_level + 0.5, self.clip_fill, dn)
+        if getattr(self, "_clip32", None) is None:
+            self._clip32 = ((self.clip_level + 0.5).astype(np.float32), self.clip_fill.astype(np.float32))
+        dn = np.asarray(dn, np.float32)
+        return np.where(dn <= self._clip32[0], self._clip32[1], dn)
+
+    def at32(self, exposure: float):
+        """:meth:`at` in float32 (cached per exposure): the per-frame arithmetic does not need float64."""
+        cache = self.__dict__.setdefault("_at32", {})
+        key = round(float(exposure), 12)
+        if key not in cache:
+            d = self.at(exposure)
+            cache[key] = np.asarray(d, np.float32) if isinstance(d, np.ndarray) else np.float32(d)
+        return cache[key]
 
     def to_json(self) -> dict:
         return {"zero_clip": self.clip_level is not None,
@@ -153,7 +164,7 @@ def normalise(cs: CalibrationSession, dn: np.ndarray, rec, dark: DarkModel, leve
     g = float(rec.gain or 1.0)
     if not t > 0:
         raise SessionError(f"{cs.root}/{rec.file}: exposure {t} s is not positive")
-    return (dark.declip(dn) - dark.at(t)) / (cs.white - cs.black) / (t * g * level)
+    return (dark.declip(dn) - dark.at32(t)) * np.float32(1.0 / ((cs.white - cs.black) * t * g * level))
 
 
 def _colour_index(cfa: str, shape: tuple[int, int]) -> np.ndarray:
