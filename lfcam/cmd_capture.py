@@ -55,8 +55,9 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--plan", choices=("shots", "calibration"), default="shots")
     p.add_argument("--shots", type=int, default=None, help="number of mask positions N (default 1, or len(--positions))")
     p.add_argument("--positions", nargs="+", metavar="ROW,COL", help="stage positions in µm, one per shot")
-    p.add_argument("--frames-per-shot", type=int, default=1, metavar="K", help="frames taken at each position (shots plan)")
-    p.add_argument("--repeats", type=int, default=2, help="repeats of each flat / point frame (calibration plan)")
+    p.add_argument("--frames-per-shot", type=int, default=None, metavar="K",
+                   help="frames taken at each position (shots plan; default 1)")
+    p.add_argument("--repeats", type=int, default=None, help="repeats of each flat / point frame (calibration plan; default 2)")
     p.add_argument("--darks", type=int, default=None, help="dark frames per exposure (default 2 shots, 4 calibration)")
     p.add_argument("--exposure", type=float, default=None,
                    help="exposure in s (shots: default 0.05; calibration: of the point shots, default 0.5)")
@@ -110,10 +111,16 @@ def _build_plan(a, mapping, views, manifest):
         if n < 1:
             raise UserError(f"--shots must be >= 1, got {n}")
         positions = default_positions_um(n, mapping)
+    if a.plan == "shots" and a.repeats is not None:
+        raise UserError("--repeats is for the calibration plan; the shots plan takes --frames-per-shot K frames per position")
+    if a.plan == "calibration" and a.frames_per_shot is not None:
+        raise UserError("--frames-per-shot is for the shots plan; the calibration plan takes each frame --repeats times")
     try:
         if a.plan == "shots":
-            return shots_plan(positions, a.exposure or 0.05, a.frames_per_shot, 2 if a.darks is None else a.darks)
-        return calibration_plan(positions, views, a.exposure or CALIBRATION_EXPOSURE, a.flat_exposure, a.repeats,
+            return shots_plan(positions, a.exposure or 0.05, 1 if a.frames_per_shot is None else a.frames_per_shot,
+                              2 if a.darks is None else a.darks)
+        return calibration_plan(positions, views, a.exposure or CALIBRATION_EXPOSURE, a.flat_exposure,
+                                2 if a.repeats is None else a.repeats,
                                 4 if a.darks is None else a.darks)
     except ValueError as e:
         raise UserError(str(e)) from None

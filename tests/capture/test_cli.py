@@ -57,6 +57,8 @@ def test_capture_through_the_tethered_driver_and_resume(tmp_path, capsys):
     (["--camera", "tethered:/nonexistent", "--stage", "serial:/dev/null", "--light", "none", "--truth", "t"],
      "only available on the simulated bench"),
     (["--shots", "2", "--positions", "500,500"], "--shots 2 but 1 --positions"),
+    (["--plan", "calibration", "--frames-per-shot", "3"], "--frames-per-shot is for the shots plan"),
+    (["--plan", "shots", "--repeats", "3"], "--repeats is for the calibration plan"),
 ])
 def test_capture_user_errors(tmp_path, capsys, argv, msg):
     assert main(["capture", "--out", str(tmp_path / "x"), "--no-progress"] + argv) == 2
