@@ -11,7 +11,8 @@ Guarantees:
   ``is_busy()`` check right before the first exposure there (nothing moves the stage between frames at
   one position, so later frames there skip that serial round trip);
 * each FrameRecord carries ``stage = {"commanded": [µm], "measured": [µm] read back after the move,
-  "mask_px": [px]}``, the light state, exposure, gain, sha256 and time;
+  "mask_px": [px]}``, the light state, exposure, gain, sha256 and ``time`` (exposure start, ISO 8601 UTC
+  with microseconds);
 * ``resume=True`` reopens the session, checks it was started with the same plan, keeps every listed
   frame whose checksum is good, and retakes the rest (missing, corrupt, or never listed).
 
@@ -181,6 +182,12 @@ class _Writer:
         return self.session
 
 
+def _iso_us() -> str:
+    """Now as ISO 8601 UTC with microseconds (frames a few ms apart get distinct, ordered times)."""
+    t = time.time()
+    return time.strftime("%Y-%m-%dT%H:%M:%S", time.gmtime(t)) + f".{int(t % 1 * 1e6):06d}Z"
+
+
 class _Bar(tqdm):
     """The progress bar, without tqdm's monitor thread (a thread start on the capture's critical path)."""
 
@@ -318,7 +325,7 @@ def acquire(out: str | Path, plan: Plan, camera: Camera, stage: Stage, light: Li
                                      "while the mask moves")
                 check_busy = False
             writer.start()
-            t_exp = now_iso()
+            t_exp = _iso_us()
             data = camera.capture()
             stats.exposure_s += step.exposure
             rec = FrameRecord(

@@ -43,6 +43,8 @@ def test_shots_session_is_complete_and_readable(rig, tmp_path):
         assert st["mask_px"] == pytest.approx([3.0 * n, 3.0 * n], abs=0.03)
         assert len(rec.sha256) == 64 and rec.time.endswith("Z")
     assert rig.bench.exposed_while_moving == 0 and rig.emulator.moves_started >= 3
+    times = [r.time for r in s.frames]                               # exposure starts, µs resolution
+    assert times == sorted(times) and len(set(times)) == len(times)
 
 
 def test_never_exposes_while_busy(rig, tmp_path):
