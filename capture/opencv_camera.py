@@ -1,6 +1,7 @@
 """OpenCV camera driver (``cv2.VideoCapture``) for USB / machine-vision cameras.
 
-Reconstruction needs the raw CFA mosaic, so the driver asks for it: ``CAP_PROP_CONVERT_RGB = 0``
+Reconstruction needs the raw CFA mosaic, so the driver asks for it: ``CAP_PROP_CONVERT_RGB = 0``, and
+when frames still come demosaiced, ``CAP_PROP_FORMAT = -1`` (raw mode of the V4L2 backend)
 (and, where the backend hands out an undecoded buffer, reshapes a 16-bit raw buffer of H·W
 values). A camera that still delivers 3-channel frames can only give demosaiced RGB: the driver
 refuses it with a clear :class:`~capture.devices.CameraError`.
@@ -15,6 +16,10 @@ from __future__ import annotations
 import numpy as np
 
 from capture.devices import CameraError
+
+
+class _Demosaiced(CameraError):
+    """The backend delivered 3-channel (demosaiced) frames."""
 
 
 class OpenCVCamera:
@@ -39,6 +44,7 @@ class OpenCVCamera:
             raise CameraError(f"OpenCV camera {index}: cannot open it (no such device, in use by another "
                               f"program, or no permission on /dev/video*)")
         self._cap.set(cv2.CAP_PROP_CONVERT_RGB, 0)
+        self.raw_mode = "convert_rgb=0"
         self.exposure_scale = exposure_scale
         self._exposure = float("nan")
         self._gain = 1.0
@@ -47,7 +53,14 @@ class OpenCVCamera:
             self.set_exposure(exposure)
         if gain is not None:
             self.set_gain(gain)
-        probe = self._read()
+        try:
+            probe = self._read()
+        except _Demosaiced:
+            # some backends (V4L2) hand out the undecoded buffer only in raw mode: CAP_PROP_FORMAT = -1
+            if not self._cap.set(cv2.CAP_PROP_FORMAT, -1):
+                raise
+            self.raw_mode = "format=-1"
+            probe = self._read()
         self._shape = probe.shape
         self._dtype = probe.dtype
         self._cfa = cfa.upper()
@@ -63,7 +76,7 @@ class OpenCVCamera:
         if frame.ndim == 3 and frame.shape[2] == 1:
             frame = frame[:, :, 0]
         if frame.ndim == 3:
-            raise CameraError(f"OpenCV camera {self.index}: the camera/backend only delivers demosaiced "
+            raise _Demosaiced(f"OpenCV camera {self.index}: the camera/backend only delivers demosaiced "
                               f"{frame.shape[2]}-channel colour frames, even with CAP_PROP_CONVERT_RGB=0; "
                               f"reconstruction needs the raw Bayer mosaic (use a raw/Bayer pixel format such "
                               f"as BA81/RG16 or the tethered RAW driver)")
@@ -137,7 +150,8 @@ class OpenCVCamera:
     def info(self) -> dict:
         return {"kind": "opencv", "index": self.index, "shape": list(self._shape), "dtype": str(self._dtype),
                 "cfa": self._cfa, "black_level": self._black, "white_level": self._white,
-                "exposure_scale": self.exposure_scale, "exposure_settable": self.exposure_settable}
+                "exposure_scale": self.exposure_scale, "exposure_settable": self.exposure_settable,
+                "raw_mode": self.raw_mode}
 
     def close(self) -> None:
         try:

@@ -102,9 +102,10 @@ class SimCamera:
 
 class SimVideoCapture:
     """A ``cv2.VideoCapture`` look-alike. With ``CAP_PROP_CONVERT_RGB`` = 0 and ``raw=True`` ``read()``
-    gives the uint16 mosaic; otherwise an 8-bit BGR demosaiced frame (as a camera that cannot give raw)."""
+    gives the uint16 mosaic; with ``raw="format"`` only ``CAP_PROP_FORMAT`` = -1 gives it, as the undecoded
+    byte buffer (V4L2's raw mode); otherwise an 8-bit BGR demosaiced frame (as a camera that cannot give raw)."""
 
-    def __init__(self, bench: Bench, raw: bool = True, exposure_scale: float = 1e4, realtime: bool = False):
+    def __init__(self, bench: Bench, raw: bool | str = True, exposure_scale: float = 1e4, realtime: bool = False):
         import cv2
 
         self._cv2 = cv2
@@ -113,7 +114,7 @@ class SimVideoCapture:
         self.exposure_scale = exposure_scale
         self.props = {cv2.CAP_PROP_CONVERT_RGB: 1.0, cv2.CAP_PROP_EXPOSURE: self.cam.exposure * exposure_scale,
                       cv2.CAP_PROP_GAIN: 1.0, cv2.CAP_PROP_FRAME_WIDTH: float(bench.shape[1]),
-                      cv2.CAP_PROP_FRAME_HEIGHT: float(bench.shape[0])}
+                      cv2.CAP_PROP_FRAME_HEIGHT: float(bench.shape[0]), cv2.CAP_PROP_FORMAT: 16.0}
         self.opened = True
 
     def isOpened(self) -> bool:  # noqa: N802 (OpenCV's name)
@@ -125,6 +126,8 @@ class SimVideoCapture:
             self.cam.set_exposure(value / self.exposure_scale)
         elif prop == cv2.CAP_PROP_GAIN:
             self.cam.set_gain(value)
+        elif prop == cv2.CAP_PROP_FORMAT and (self.raw is False or value != -1):
+            return False
         elif prop not in self.props:
             return False
         self.props[prop] = float(value)
@@ -137,8 +140,10 @@ class SimVideoCapture:
         if not self.opened:
             return False, None
         mosaic = self.cam.capture()
-        if self.raw and self.props[self._cv2.CAP_PROP_CONVERT_RGB] == 0:
+        if self.raw is True and self.props[self._cv2.CAP_PROP_CONVERT_RGB] == 0:
             return True, mosaic
+        if self.raw and self.props[self._cv2.CAP_PROP_FORMAT] == -1:
+            return True, mosaic.astype("<u2").reshape(1, -1).view(np.uint8)   # the undecoded buffer
         code = {"RGGB": self._cv2.COLOR_BayerRG2BGR, "GRBG": self._cv2.COLOR_BayerGR2BGR,
                 "GBRG": self._cv2.COLOR_BayerGB2BGR, "BGGR": self._cv2.COLOR_BayerBG2BGR}[self.cam.cfa]
         bgr16 = self._cv2.cvtColor(mosaic, code)

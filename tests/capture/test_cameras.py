@@ -39,6 +39,17 @@ def test_opencv_refuses_demosaiced_only_camera(bench):
         OpenCVCamera(0, capture_factory=lambda i: SimVideoCapture(bench, raw=False))
 
 
+def test_opencv_falls_back_to_the_raw_format_mode(bench):
+    """A backend that demosaics even with CONVERT_RGB = 0 but gives the buffer with CAP_PROP_FORMAT = -1."""
+    import cv2
+    cap = SimVideoCapture(bench, raw="format")
+    cam = OpenCVCamera(0, capture_factory=lambda i: cap)
+    assert cap.get(cv2.CAP_PROP_FORMAT) == -1 and cam.info()["raw_mode"] == "format=-1"
+    f = cam.capture()
+    assert f.dtype == np.uint16 and f.shape == (24, 32) and cam.bits == 16
+    assert 400 < np.median(f) < 16000                               # DN around the black level + signal, not bytes
+
+
 def test_opencv_raw_buffer_is_reshaped(bench):
     class Buffer(SimVideoCapture):
         def read(self):
