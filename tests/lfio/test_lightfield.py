@@ -130,3 +130,16 @@ def test_dead_leaves_source_and_npz_crop(tmp_path):
     assert np.array_equal(crop, big[1:6, 1:6])
     with pytest.raises(LightFieldError, match="bad scene spec"):
         load("dead-leaves:x")
+
+
+def test_written_files_get_ordinary_permissions(tmp_path):
+    import os
+    import stat
+
+    lf = np.zeros((5, 5, 2, 2, 3), np.float32)
+    save_npz(tmp_path / "p.npz", lf)
+    write_views(tmp_path / "v", lf)
+    mask = os.umask(0)
+    os.umask(mask)
+    assert stat.S_IMODE((tmp_path / "p.npz").stat().st_mode) == 0o666 & ~mask
+    assert stat.S_IMODE((tmp_path / "v").stat().st_mode) == 0o777 & ~mask
