@@ -82,6 +82,25 @@ class LightState:
                    colour=d.get("colour"), level=int(d.get("level", 255)))
 
 
+class ExposureGainState:
+    """The exposure (s) and gain a camera driver last set: the part every driver shares.
+
+    Drivers keep them in ``_exposure`` / ``_gain`` and implement ``set_exposure`` / ``set_gain``
+    themselves (a real camera may round or refuse what was asked).
+    """
+
+    _exposure: float
+    _gain: float
+
+    @property
+    def exposure(self) -> float:
+        return self._exposure
+
+    @property
+    def gain(self) -> float:
+        return self._gain
+
+
 @runtime_checkable
 class Camera(Protocol):
     """A camera delivering raw CFA mosaics.

@@ -15,14 +15,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from capture.devices import CameraError
+from capture.devices import CameraError, ExposureGainState
 
 
 class _Demosaiced(CameraError):
     """The backend delivered 3-channel (demosaiced) frames."""
 
 
-class OpenCVCamera:
+class OpenCVCamera(ExposureGainState):
     """A :class:`capture.devices.Camera` on ``cv2.VideoCapture(index[, backend])``.
 
     ``capture_factory(index)`` (or ``capture_factory(index, backend)``) makes the capture object
@@ -115,14 +115,6 @@ class OpenCVCamera:
     @property
     def bits(self) -> int:
         return self._bits
-
-    @property
-    def exposure(self) -> float:
-        return self._exposure
-
-    @property
-    def gain(self) -> float:
-        return self._gain
 
     def set_exposure(self, seconds: float) -> None:
         cv2 = self._cv2

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from capture.devices import CameraError, DeviceTimeout
+from capture.devices import CameraError, DeviceTimeout, ExposureGainState
 
 RAW_EXTENSIONS = (".dng", ".cr2", ".cr3", ".nef", ".arw", ".raf", ".orf", ".rw2", ".pef", ".srw")
 
@@ -72,7 +72,7 @@ def read_raw(path: str | Path) -> RawFrame:
     return RawFrame(path, mosaic, colors, pattern, desc, black, white, cfa)
 
 
-class TetheredRawCamera:
+class TetheredRawCamera(ExposureGainState):
     """A :class:`capture.devices.Camera` reading RAW files that appear in ``folder``.
 
     ``trigger``: a callable ``trigger(exposure_s, gain)``, a shell command (``{exposure}`` and
@@ -186,14 +186,6 @@ class TetheredRawCamera:
     @property
     def bits(self) -> int:
         return int(np.ceil(np.log2(self.probe().white + 1)))
-
-    @property
-    def exposure(self) -> float:
-        return self._exposure
-
-    @property
-    def gain(self) -> float:
-        return self._gain
 
     def set_exposure(self, seconds: float) -> None:
         self._exposure = float(seconds)

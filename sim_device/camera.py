@@ -16,12 +16,13 @@ from pathlib import Path
 
 import numpy as np
 
+from capture.devices import ExposureGainState
 from sim_device.bench import Bench
 
 CFA_CODES = {"R": 0, "G": 1, "B": 2}
 
 
-class SimCamera:
+class SimCamera(ExposureGainState):
     """A :class:`capture.devices.Camera` rendering the bench. ``strict``: refuse to expose while the
     stage moves (a capture-layer bug; the bench counts such frames in ``exposed_while_moving`` anyway)."""
 
@@ -55,14 +56,6 @@ class SimCamera:
     @property
     def bits(self) -> int:
         return self.bench.sensor.bits
-
-    @property
-    def exposure(self) -> float:
-        return self._exposure
-
-    @property
-    def gain(self) -> float:
-        return self._gain
 
     def set_exposure(self, seconds: float) -> None:
         if not seconds > 0:
