@@ -321,6 +321,17 @@ def sample(model: str, n_shots: int, views: tuple[int, int], cfa: torch.Tensor,
     return psi, params
 
 
+def aperture_fraction(views: tuple[int, int]) -> float:
+    """The share of the aperture one view stands for: 1 / (U·V).
+
+    The models above give each view a transmittance in [0, 1], so a white scene gives
+    Σ_{u,v,c} ψ ≈ U·V/2 — fine for noiseless reconstruction, where only the product ΨL matters.
+    On a sensor a view only carries its share of the aperture's light, so the measurement that the
+    noise model sees (1 = full well at gain 1) is ``aperture_fraction · Σ ψ L``.
+    """
+    return 1.0 / (views[0] * views[1])
+
+
 def default_offsets(n_shots: int, step: float = 3.0) -> list[tuple[float, float]]:
     """Stage offsets (mask pixels) for N shots: shot n moves the mask by ``n·step`` diagonally."""
     return [(n * step, n * step) for n in range(n_shots)]

@@ -114,5 +114,7 @@ def simulate_batch(lf: torch.Tensor, n_shots: int, ccm: str, cfa_spec: str, nois
     shots = SensingOperator(psi).A(target)
     sensor = noise.parse(noise_spec)
     if sensor is not None:
-        shots = noise.approx(shots, sensor, generator)
+        # the sensor sees each view's share of the aperture; the network keeps the ψ scale it trains on
+        f = modulation.aperture_fraction((U, V))
+        shots = noise.approx(shots * f, sensor, generator) / f
     return {"lf": target, "psi": psi, "shots": shots}

@@ -29,6 +29,9 @@ def simulate(lf: np.ndarray, out: str | Path, n_shots: int, ccm: str = "independ
     g = torch.Generator().manual_seed(seed)
     c = cfa_mod.make(cfa, (H, W))
     psi, params = modulation.sample(ccm, n_shots, (U, V), c, g)
+    # what the sensor sees: each view carries its share of the aperture (values within the full well)
+    psi = psi * modulation.aperture_fraction((U, V))
+    params["aperture_fraction"] = modulation.aperture_fraction((U, V))
     shots = SensingOperator(psi_to_channels(psi)[None]).A(lf_to_channels(torch.from_numpy(lf))[None])[0]
     sensor_noise = noise.parse(noise_spec)
     if sensor_noise is None:

@@ -118,3 +118,18 @@ def test_calibration_of_another_mask_or_stage_position_is_refused(session, tmp_p
     calib_io.save(tmp_path / "pos.npz", cal)
     assert main(["reconstruct", str(session), "--calibration", str(tmp_path / "pos.npz"),
                  "--method", "min-norm", "--out", str(tmp_path / "r")]) == 0
+
+
+def test_noisy_simulation_is_raw_dn_with_eq36_statistics(tmp_path):
+    from lfio.session import Session
+    from optics import noise
+
+    clean, noisy = tmp_path / "c", tmp_path / "n"
+    assert main(["simulate", "dead-leaves:2:40x40", "--shots", "1", "--out", str(clean)]) == 0
+    assert main(["simulate", "dead-leaves:2:40x40", "--shots", "1", "--noise", "high", "--out", str(noisy)]) == 0
+    s = Session.open(noisy)
+    assert s.read_frame(s.by_role("shot")[0]).max() <= 2 ** 14 - 1     # 14-bit DN in a uint16 TIFF
+    a, _ = Session.open(clean).shots()
+    b, _ = s.shots()
+    resid = (b - a) / np.sqrt(noise.variance(__import__("torch").from_numpy(a), noise.parse("high")).numpy())
+    assert abs(resid.mean()) < 0.1 and 0.85 < resid.std() < 1.15
