@@ -23,6 +23,21 @@ from lfio.session import Session, SessionError
 from calibrate.frames import mask_pitch_um, stage_position
 
 
+
+def _best_trial_shift(score, score0: float, search: float, step: float):
+    """Minimise ``score((dy, dx))`` over a grid of trial mask shifts in [−search, search] (px);
+    ``score0`` is the score of no shift. Returns (best shift [2], its score)."""
+    best = (score0, np.zeros(2))
+    grid = np.arange(-search, search + 1e-9, step)
+    for dy in grid:
+        for dx in grid:
+            if dy == 0 and dx == 0:
+                continue
+            v = score((dy, dx))
+            if v < best[0]:
+                best = (v, np.array([dy, dx]))
+    return best[1], best[0]
+
 def _um_to_px(session: Session, cal: Calibration | None = None) -> float | None:
     p = mask_pitch_um(session)
     if p is None and cal is not None:
@@ -94,18 +109,13 @@ def texture_offset(I: np.ndarray, F: np.ndarray, good: np.ndarray, period: int,
     Returns (shift, roughness at zero, roughness at the shift) of ``I / F(shifted)``.
     """
     g = good & (F > 0.05 * np.median(F[good]))
-    r0 = _hf(np.where(g, I / np.where(g, F, 1), 0), g, period)
-    best = (r0, np.zeros(2))
-    grid = np.arange(-search, search + 1e-9, step)
-    for dy in grid:
-        for dx in grid:
-            if dy == 0 and dx == 0:
-                continue
-            Fs = _shift_mosaic(F, (dy, dx), period)
-            r = _hf(np.where(g, I / np.where(g, Fs, 1), 0), g, period)
-            if r < best[0]:
-                best = (r, np.array([dy, dx]))
-    return best[1], r0, best[0]
+    def score(shift):
+        Fs = F if shift is None else _shift_mosaic(F, shift, period)
+        return _hf(np.where(g, I / np.where(g, Fs, 1), 0), g, period)
+
+    r0 = score(None)
+    shift, r = _best_trial_shift(score, r0, search, step)
+    return shift, r0, r
 
 
 def _dark_corrected_shots(session: Session):
@@ -160,17 +170,9 @@ def consistency_offset(I: np.ndarray, F: np.ndarray, var: np.ndarray, good: np.n
 
     dof = int(ok.sum()) * (N - 1)
     c0 = chi2(F)
-    best = (c0, np.zeros(2))
-    grid = np.arange(-search, search + 1e-9, step)
-    for dy in grid:
-        for dx in grid:
-            if dy == 0 and dx == 0:
-                continue
-            Fs = np.stack([_shift_mosaic(F[n], (dy, dx), period) for n in range(N)])
-            c = chi2(Fs)
-            if c < best[0]:
-                best = (c, np.array([dy, dx]))
-    return best[1], c0 / max(dof, 1), best[0] / max(dof, 1), dof
+    shift, c = _best_trial_shift(
+        lambda sh: chi2(np.stack([_shift_mosaic(F[n], sh, period) for n in range(N)])), c0, search, step)
+    return shift, c0 / max(dof, 1), c / max(dof, 1), dof
 
 
 def check_session(cal: Calibration, session: Session, cal_path: str = "calibration",
