@@ -185,6 +185,19 @@ def write_views(folder: str | Path, lf: np.ndarray) -> None:
                     raise LightFieldError(f"{folder}: cannot write view {u + 1},{v + 1}")
 
 
+def view_grid(source: str | Path, layout: str = "auto") -> tuple[int, int]:
+    """The (rows, columns) of views a folder or ``.npz`` light field holds."""
+    p = Path(source)
+    if p.is_dir():
+        index = _index_views(p, detect_layout(p) if layout == "auto" else layout)
+        if not index:
+            raise LightFieldError(f"{p}: no views in the {layout} layout")
+        return max(k[0] for k in index) + 1, max(k[1] for k in index) + 1
+    if p.suffix == ".npz" and p.is_file():
+        return tuple(load_npz(p)[0].shape[:2])
+    raise LightFieldError(f"{p}: not a light field (expected a folder of views or an .npz)")
+
+
 def load(source: str | Path, views: tuple[int, int] = (5, 5), layout: str = "auto") -> tuple[np.ndarray, dict]:
     """Load a light field from a folder of views, an ``.npz``, or ``dead-leaves[:SEED[:HxW]]``."""
     s = str(source)

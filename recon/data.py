@@ -12,12 +12,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from lfio.lightfield import LightFieldError, load
+from lfio.lightfield import LightFieldError, load, view_grid
 from optics import cfa as cfa_mod
 from optics import modulation, noise
 from optics.layout import lf_to_channels, psi_to_channels
 from optics.sensing import SensingOperator
 from scenes import DeadLeavesConfig, dead_leaves
+from scenes.textures import bundled_photos, central_views
 
 
 @dataclass
@@ -34,6 +35,27 @@ class DataConfig:
     gamma_range: tuple[float, float] = (0.6, 1.0)
     disparity_sigma: float = 0.4
     disparity_max: float = 1.5
+    # "none": flat and grating leaves; "natural": leaves painted with the central views of the
+    # training light fields and scikit-image's bundled photographs (scenes/textures.py)
+    synthetic_textures: str = "none"
+    # draw each real patch from a random U×V window of the grid without its outer ring
+    # (e.g. 4 windows of an 8×8 Lytro grid, 9 of a 9×9) instead of the central views only
+    angular_windows: bool = False
+
+
+def load_training_grid(path: Path, views: tuple[int, int], angular_windows: bool) -> np.ndarray:
+    """The views a real training light field offers: ``[R, C, H, W, 3]`` with R ≥ U, C ≥ V.
+
+    Without angular windows, the central U×V views. With them, the grid less its outer ring
+    (Lytro's outer views are noisy and vignetted), or the central U×V when that ring is all
+    there is beyond them.
+    """
+    if angular_windows:
+        R, C = view_grid(path)
+        inner = (max(views[0], R - 2), max(views[1], C - 2))
+        if inner[0] <= R and inner[1] <= C:
+            return load(path, inner)[0]
+    return load(path, views)[0]
 
 
 def find_light_fields(paths: list[str]) -> list[Path]:
@@ -75,18 +97,29 @@ class PatchSampler:
     def __init__(self, cfg: DataConfig, seed: int = 0):
         self.cfg = cfg
         self.rng = np.random.default_rng(seed)
-        self.real = [load(p, cfg.views)[0] for p in find_light_fields(cfg.train)]
+        self.real = [load_training_grid(p, cfg.views, cfg.angular_windows) for p in find_light_fields(cfg.train)]
         if not self.real and cfg.synthetic_share < 1:
             raise LightFieldError("no real training light fields given (data.train) and synthetic_share < 1")
         self.dl_cfg = DeadLeavesConfig(disparity_sigma=cfg.disparity_sigma, disparity_max=cfg.disparity_max)
+        if cfg.synthetic_textures == "natural":
+            self.textures = central_views(self.real) + bundled_photos()
+        elif cfg.synthetic_textures == "none":
+            self.textures = None
+        else:
+            raise ValueError(f"data.synthetic_textures must be 'none' or 'natural', not {cfg.synthetic_textures!r}")
 
     def patch(self) -> np.ndarray:
         p = self.cfg.patch
+        U, V = self.cfg.views
         if not self.real or self.rng.random() < self.cfg.synthetic_share:
-            lf = dead_leaves((p, p), self.cfg.views, int(self.rng.integers(2 ** 62)), self.dl_cfg)
+            lf = dead_leaves((p, p), self.cfg.views, int(self.rng.integers(2 ** 62)), self.dl_cfg,
+                             textures=self.textures)
         else:
             src = self.real[self.rng.integers(len(self.real))]
-            H, W = src.shape[2:4]
+            R, C, H, W = src.shape[:4]
+            if (R, C) != (U, V):
+                r, c = self.rng.integers(R - U + 1), self.rng.integers(C - V + 1)
+                src = src[r:r + U, c:c + V]
             y = self.rng.integers(H - p + 1)
             x = self.rng.integers(W - p + 1)
             lf = src[:, :, y:y + p, x:x + p]

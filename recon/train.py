@@ -148,6 +148,8 @@ def validate(cfg: TrainConfig) -> None:
         (d.ccm in CCM_MODELS, f"unknown CCM model {d.ccm!r}; expected one of {', '.join(CCM_MODELS)}"),
         (bool(d.n_shots) and all(n >= 1 for n in d.n_shots), "data.n_shots must list shot counts >= 1"),
         (0.0 <= d.synthetic_share <= 1.0, "data.synthetic_share must be in [0, 1]"),
+        (d.synthetic_textures in ("none", "natural"),
+         f"data.synthetic_textures must be 'none' or 'natural', not {d.synthetic_textures!r}"),
         (d.patch >= 8 and d.batch >= 1, "data.patch must be >= 8 and data.batch >= 1"),
         (cfg.run.steps >= 1, "run.steps must be >= 1"),
     ]
@@ -422,7 +424,8 @@ def _checkpoint(cfg, out, model, opt, state, sampler, gen, rank, world):
     state = dict(state, rng=rngs)
     save_checkpoint(out / "checkpoint.safetensors", model, opt, state)
     card = {"steps": state["step"], "hours": round(state["hours"], 4), "train": cfg.data.train,
-            "synthetic_share": cfg.data.synthetic_share, "n_shots": cfg.data.n_shots, "ccm": cfg.data.ccm,
+            "synthetic_share": cfg.data.synthetic_share, "synthetic_textures": cfg.data.synthetic_textures,
+            "angular_windows": cfg.data.angular_windows, "n_shots": cfg.data.n_shots, "ccm": cfg.data.ccm,
             "cfa": cfg.data.cfa, "noise": cfg.data.noise}
     save_model(out / "model", model, card)
     plot_curves(out / "log.csv", out / "curves.png")

@@ -9,9 +9,14 @@ texture is evaluated in the leaf's own coordinates, so sub-pixel parallax is exa
 Radii follow the dead-leaves power law p(r) ∝ r⁻³, which gives the scale-invariant
 statistics of natural images. The default disparity distribution was chosen to match the
 real training light fields (see ``docs/scenes.md``).
+
+Given a bank of natural images (``textures``), leaves and the background are painted with
+crops of them instead of flat colours and gratings ("natural dead leaves"): the occlusion
+geometry stays synthetic and unlimited while the textures have natural statistics.
 """
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -29,6 +34,8 @@ class DeadLeavesConfig:
     max_leaves: int = 6000
     texture_probability: float = 0.6      # share of leaves with a grating texture
     edge_softness: float = 1.0            # width of the anti-aliased edge (px)
+    natural_probability: float = 0.7      # with a texture bank: share of leaves painted from it
+    natural_scale: tuple[float, float] = (0.5, 2.0)   # texture pixels per scene pixel (log-uniform)
 
     def to_json(self) -> dict:
         return asdict(self)
@@ -48,9 +55,44 @@ def _colour(rng: np.random.Generator) -> np.ndarray:
     return np.clip(grey + tint, 0.0, 1.0)
 
 
+def _mirror(t: np.ndarray, n: int) -> np.ndarray:
+    """Fold coordinates into [0, n − 1] by mirroring at the borders (texture never runs out)."""
+    if n == 1:
+        return np.zeros_like(t)
+    period = 2.0 * (n - 1)
+    t = np.mod(t, period)
+    return np.where(t > n - 1, period - t, t)
+
+
+def _paint_natural(image: np.ndarray, a: np.ndarray, b: np.ndarray, rng: np.random.Generator,
+                   scale_range: tuple[float, float]) -> np.ndarray:
+    """Bilinear samples of ``image [Ht, Wt, 3]`` at leaf coordinates ``a, b`` (any shape, px).
+
+    The leaf's frame maps to the image by a random offset and a log-uniform scale, so a leaf
+    carries a random crop of the image, moving rigidly with the leaf across the views.
+    Returns ``a.shape + (3,)``.
+    """
+    import cv2
+
+    Ht, Wt = image.shape[:2]
+    s = float(np.exp(rng.uniform(np.log(scale_range[0]), np.log(scale_range[1]))))
+    ty = _mirror(rng.uniform(0, Ht - 1) + s * b, Ht).astype(np.float32)
+    tx = _mirror(rng.uniform(0, Wt - 1) + s * a, Wt).astype(np.float32)
+    # one remap call over all views at once: the maps may have any 2-D shape
+    w = a.shape[-1]
+    out = cv2.remap(image, tx.reshape(-1, w), ty.reshape(-1, w), cv2.INTER_LINEAR,
+                    borderMode=cv2.BORDER_REPLICATE)
+    return out.reshape(a.shape + (3,))
+
+
 def dead_leaves(shape: tuple[int, int] = (128, 128), views: tuple[int, int] = (5, 5), seed: int = 0,
-                config: DeadLeavesConfig | None = None) -> np.ndarray:
-    """Render a dead-leaves light field ``[U, V, H, W, 3]`` (float32 in [0, 1]); deterministic by seed."""
+                config: DeadLeavesConfig | None = None,
+                textures: Sequence[np.ndarray] | None = None) -> np.ndarray:
+    """Render a dead-leaves light field ``[U, V, H, W, 3]`` (float32 in [0, 1]); deterministic by seed.
+
+    ``textures``: optional natural images ``[Ht, Wt, 3]`` in [0, 1]; when given, the background and
+    a share ``config.natural_probability`` of the leaves are painted with crops of them.
+    """
     cfg = config or DeadLeavesConfig()
     rng = np.random.default_rng(seed)
     H, W = shape
@@ -72,15 +114,22 @@ def dead_leaves(shape: tuple[int, int] = (128, 128), views: tuple[int, int] = (5
     disp = np.clip(rng.normal(0.0, cfg.disparity_sigma, n), -cfg.disparity_max, cfg.disparity_max)
     order = np.argsort(disp)  # far (small d) first, near last
 
-    # Background: a far plane with a smooth colour gradient.
-    lf = np.empty((U, V, H, W, 3), np.float64)
-    c0, c1 = _colour(rng), _colour(rng)
-    t = np.linspace(0, 1, W)[None, :, None] * rng.random() + np.linspace(0, 1, H)[:, None, None] * rng.random()
-    t = t / max(t.max(), 1e-9)
-    lf[:] = (c0 * (1 - t) + c1 * t)[None, None]
-
     yy = np.arange(H, dtype=np.float64)[:, None]
     xx = np.arange(W, dtype=np.float64)[None, :]
+    natural = bool(textures) and cfg.natural_probability > 0
+
+    # Background: a far plane with a smooth colour gradient (or a natural image behind all leaves).
+    lf = np.empty((U, V, H, W, 3), np.float64)
+    if natural and rng.random() < cfg.natural_probability:
+        d_bg = float(disp.min()) if n else 0.0
+        by = np.broadcast_to(yy[None, None] + 0.5 - d_bg * du[:, None, None, None], (U, V, H, W))
+        bx = np.broadcast_to(xx[None, None] + 0.5 - d_bg * dv[None, :, None, None], (U, V, H, W))
+        lf[:] = _paint_natural(textures[rng.integers(len(textures))], bx, by, rng, cfg.natural_scale)
+    else:
+        c0, c1 = _colour(rng), _colour(rng)
+        t = np.linspace(0, 1, W)[None, :, None] * rng.random() + np.linspace(0, 1, H)[:, None, None] * rng.random()
+        t = t / max(t.max(), 1e-9)
+        lf[:] = (c0 * (1 - t) + c1 * t)[None, None]
     for i in order:
         r = radii[i]
         d = disp[i]
@@ -90,7 +139,11 @@ def dead_leaves(shape: tuple[int, int] = (128, 128), views: tuple[int, int] = (5
         theta = rng.uniform(0, np.pi)
         aspect = 1.0 if kind == 0 else rng.uniform(0.3, 1.0)
         col = _colour(rng)
-        textured = rng.random() < cfg.texture_probability
+        painted = natural and rng.random() < cfg.natural_probability
+        textured = not painted and rng.random() < cfg.texture_probability
+        if painted:
+            image = textures[rng.integers(len(textures))]
+            paint_rng = np.random.default_rng(rng.integers(2 ** 62))
         if textured:
             col2 = _colour(rng)
             freq = rng.uniform(0.02, 0.35)           # cycles per pixel
@@ -117,7 +170,9 @@ def dead_leaves(shape: tuple[int, int] = (128, 128), views: tuple[int, int] = (5
         alpha = np.clip(0.5 - sd / cfg.edge_softness, 0.0, 1.0)[..., None]   # [U, V, h, w, 1]
         if not alpha.any():
             continue
-        if textured:
+        if painted:
+            colour = _paint_natural(image, a, b, paint_rng, cfg.natural_scale)
+        elif textured:
             s = np.cos(tex_angle) * a + np.sin(tex_angle) * b
             wave = 0.5 + 0.5 * np.sin(2 * np.pi * freq * s + phase)
             if square:

@@ -39,3 +39,25 @@ def test_occlusion_near_leaves_cover_far_ones():
 def test_default_disparity_matches_the_real_data_scale():
     cfg = DeadLeavesConfig()
     assert cfg.disparity_max <= 1.5 and cfg.disparity_sigma <= 0.6
+
+
+def test_natural_textures_paint_background_and_leaves_from_the_bank():
+    """With every leaf painted from a one-colour image, the whole light field is that colour."""
+    colour = np.array([0.1, 0.9, 0.3], np.float32)
+    bank = [np.broadcast_to(colour, (40, 60, 3)).copy()]
+    cfg = DeadLeavesConfig(natural_probability=1.0)
+    lf = dead_leaves((32, 40), (5, 5), seed=4, config=cfg, textures=bank)
+    assert np.allclose(lf, colour, atol=1e-5)
+    # deterministic by seed with a bank, and the bank changes the scene
+    grad = np.dstack([*np.meshgrid(np.linspace(0, 1, 60), np.linspace(0, 1, 40)), np.full((40, 60), 0.5)])
+    a = dead_leaves((32, 40), (5, 5), seed=4, textures=[grad.astype(np.float32)])
+    b = dead_leaves((32, 40), (5, 5), seed=4, textures=[grad.astype(np.float32)])
+    assert np.array_equal(a, b) and not np.allclose(a, dead_leaves((32, 40), (5, 5), seed=4))
+
+
+def test_natural_textures_keep_the_configured_parallax():
+    from scenes.textures import bundled_photos
+
+    cfg = DeadLeavesConfig(disparity_sigma=100.0, disparity_max=2.0, natural_probability=1.0)
+    lf = dead_leaves((64, 96), (5, 5), seed=3, config=cfg, textures=bundled_photos()[:2])
+    assert abs(_best_shift(lf[2, 2], lf[2, 4], list(range(-6, 7)))) == 4
