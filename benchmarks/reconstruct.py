@@ -5,7 +5,9 @@
 For each method and model size, and N = 1 and 3: the wall time of the full reconstruction
 (untiled, as `lfcam reconstruct` runs it at this size with --tile 544), the compute floor
 (the same convolutions timed alone on the same input size, in the same process), the ratio
-floor/achieved, and the peak resident memory of a fresh process. ``--big`` also reconstructs
+floor/achieved, and the peak resident memory of a fresh process. Each figure is the best of
+``--repeats`` runs (floor and reconstruction alternate in the same process), since a shared
+2-core machine has noisy timings. ``--big`` also reconstructs
 a 2000×3000 sensor with tiles and reports its peak memory (target ≤ 8 GB).
 Weights are random: speed and memory do not depend on their values.
 """
@@ -25,7 +27,7 @@ CONFIGS = {
 }
 
 
-def _measure(kind, cfg, n_shots, threads, shape, tile, q):
+def _measure(kind, cfg, n_shots, threads, shape, tile, repeats, q):
     import torch
 
     from optics import cfa, modulation
@@ -44,26 +46,31 @@ def _measure(kind, cfg, n_shots, threads, shape, tile, q):
     if kind == "learned":
         model = UnrolledHQS(ModelConfig(**cfg)).eval()
         method = LearnedMethod(model, "bench")
-        if tile is None:
+    else:
+        method = MinNorm() if kind == "min-norm" else HQSTV()
+    floors, totals = [], []
+    for _ in range(repeats):
+        if kind == "learned" and tile is None:
             x = torch.rand(1, 75, h, w)
             with torch.no_grad():
                 t = time.perf_counter()
                 for prox in model.prox:
                     prox.residual(x)
-                floor = time.perf_counter() - t
-    else:
-        method = MinNorm() if kind == "min-norm" else HQSTV()
-    t = time.perf_counter()
-    reconstruct_tiled(method, shots, psi, margin=method.margin, tile=tile or max(h, w) + (max(h, w) % 2))
-    total = time.perf_counter() - t
+                floors.append(time.perf_counter() - t)
+            del x
+        t = time.perf_counter()
+        reconstruct_tiled(method, shots, psi, margin=method.margin, tile=tile or max(h, w) + (max(h, w) % 2))
+        totals.append(time.perf_counter() - t)
+    floor = min(floors) if floors else None
+    total = min(totals)
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2 ** 20   # GB (ru_maxrss is KiB)
     q.put({"seconds": total, "floor": floor, "peak_gb": rss})
 
 
-def measure(kind, cfg, n_shots, threads, shape=(H, W), tile=None):
+def measure(kind, cfg, n_shots, threads, shape=(H, W), tile=None, repeats=1):
     ctx = mp.get_context("spawn")
     q = ctx.Queue()
-    p = ctx.Process(target=_measure, args=(kind, cfg, n_shots, threads, shape, tile, q))
+    p = ctx.Process(target=_measure, args=(kind, cfg, n_shots, threads, shape, tile, repeats, q))
     p.start()
     res = q.get()
     p.join()
@@ -75,6 +82,8 @@ def main():
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--quick", action="store_true", help="skip the paper-size model and HQS-TV")
     ap.add_argument("--big", action="store_true", help="also a 2000x3000 sensor, tiled (memory check)")
+    ap.add_argument("--repeats", type=int, default=3, help="best of this many runs per figure")
+    ap.add_argument("--big-shots", type=int, nargs="+", default=[1, 3], help="N for --big")
     ap.add_argument("--json", help="write the rows to this file")
     a = ap.parse_args()
     rows = []
@@ -85,16 +94,18 @@ def main():
         if a.quick and (kind == "hqs-tv" or (name or "").startswith("paper")):
             continue
         for n in (1, 3):
-            r = measure(kind, CONFIGS.get(name), n, a.threads)
+            r = measure(kind, CONFIGS.get(name), n, a.threads, repeats=a.repeats)
             label = name or kind
             ratio = f"{r['floor'] / r['seconds']:.2f}" if r["floor"] else "-"
             floor = f"{r['floor']:.2f} s" if r["floor"] else "-"
             print(f"{label:<26} {n:>2} {r['seconds']:>7.2f} s {floor:>9} {ratio:>10} {r['peak_gb']:>7.2f} GB", flush=True)
             rows.append(dict(method=label, n_shots=n, **r))
     if a.big:
-        r = measure("learned", CONFIGS["shipped conv2d K8 F48"], 1, a.threads, shape=(2000, 3000), tile=256)
-        print(f"2000x3000, shipped model, N=1, tiles of 256: {r['seconds']:.1f} s, peak RSS {r['peak_gb']:.2f} GB")
-        rows.append(dict(method="shipped 2000x3000 tiled", n_shots=1, **r))
+        for n in a.big_shots:
+            r = measure("learned", CONFIGS["shipped conv2d K8 F48"], n, a.threads, shape=(2000, 3000), tile=256)
+            print(f"2000x3000, shipped model, N={n}, tiles of 256: {r['seconds']:.1f} s, "
+                  f"peak RSS {r['peak_gb']:.2f} GB", flush=True)
+            rows.append(dict(method="shipped 2000x3000 tiled", n_shots=n, **r))
     if a.json:
         with open(a.json, "w") as f:
             json.dump(rows, f, indent=1)

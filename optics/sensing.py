@@ -5,6 +5,11 @@ modulation field in channel-first layout ``psi [B, N, C, H, W]`` and never built
 Shapes: a light field is ``[B, C, H, W]``, a measurement ``[B, N, H, W]``, the per-pixel
 Gram matrix G = ΨΨᵀ ``[B, N, N, H, W]``. μ may be a float or a tensor broadcastable to
 ``[B, 1, 1, 1]``.
+
+Behind a colour filter array where each pixel sees one colour (Bayer, periodic k×k), two
+thirds of ψ are structural zeros. Inference (no autograd) then runs the data step on a
+colour-compact copy: ψ at each pixel's own colour ``[B, N, U·V, P]`` and that colour's index;
+it reads a third of the memory and updates V in place. Training keeps the dense path.
 """
 from __future__ import annotations
 
@@ -61,14 +66,36 @@ def solve_small(G: torch.Tensor, mu, r: torch.Tensor) -> torch.Tensor:
     return y.permute(0, 3, 1, 2)
 
 
+def _pairwise_dots(q: torch.Tensor, block: int) -> torch.Tensor:
+    """``G[b, n, m, x] = Σ_c q[b, n, c, x] q[b, m, c, x]`` for ``q [B, N, C, P]`` → ``[B, N, N, P]``.
+
+    In pixel blocks, one symmetric pair (n, m) at a time (a plain einsum is ~20× slower on CPU:
+    it permutes q into a batched matmul of tiny matrices).
+    """
+    N, P = q.shape[1], q.shape[-1]
+    rows = []
+    for s in range(0, P, block):
+        b = q[..., s:s + block]
+        pair = {}
+        for n in range(N):
+            for m in range(n, N):
+                pair[n, m] = (b[:, n] * b[:, m]).sum(1)
+        rows.append(torch.stack([torch.stack([pair[min(n, m), max(n, m)] for m in range(N)], 1)
+                                 for n in range(N)], 1))
+    return torch.cat(rows, -1)
+
+
 class SensingOperator:
     """Ψ for a batch of modulation fields ``psi [B, N, C, H, W]`` (deepinv-style physics object)."""
 
-    def __init__(self, psi: torch.Tensor):
+    def __init__(self, psi: torch.Tensor, compact: bool = True):
+        """``compact=False`` keeps inference on the dense ψ too (for comparisons)."""
         if psi.dim() != 5:
             raise ValueError(f"psi must be [B, N, C, H, W], got {list(psi.shape)}")
         self.psi = psi
         self._gram: torch.Tensor | None = None
+        # False: not tried yet; None: not available (or disabled)
+        self._compact: tuple[torch.Tensor, torch.Tensor] | None | bool = False if compact else None
 
     block = 4096  # pixels per block in data_step (ψ block of N·C·4096 floats stays in cache)
 
@@ -85,44 +112,60 @@ class SensingOperator:
         return torch.einsum("bnchw,bnhw->bchw", self.psi, I)
 
     def gram(self) -> torch.Tensor:
-        """Per-pixel Gram matrix G = ΨΨᵀ ``[B, N, N, H, W]`` (cached: ψ is fixed over iterations).
-
-        Computed in pixel blocks, one symmetric pair (n, m) at a time (a plain einsum here
-        is ~20× slower on CPU: it permutes ψ into a batched matmul of tiny matrices).
-        """
+        """Per-pixel Gram matrix G = ΨΨᵀ ``[B, N, N, H, W]`` (cached: ψ is fixed over iterations)."""
         if self._gram is None:
             B, N, C, H, W = self.psi.shape
-            P = H * W
-            q = self.psi.reshape(B, N, C, P)
-            rows = []
-            for s in range(0, P, self.block):
-                b = q[..., s:s + self.block]
-                pair = {}
-                for n in range(N):
-                    for m in range(n, N):
-                        pair[n, m] = (b[:, n] * b[:, m]).sum(1)
-                rows.append(torch.stack([torch.stack([pair[min(n, m), max(n, m)] for m in range(N)], 1)
-                                         for n in range(N)], 1))
-            self._gram = torch.cat(rows, -1).reshape(B, N, N, H, W)
+            q = self.psi.reshape(B, N, C, H * W)
+            if not (torch.is_grad_enabled() and self.psi.requires_grad) and self.colour_compact() is not None:
+                q = self._compact[0]          # same products without the structural zeros
+            self._gram = _pairwise_dots(q, self.block).reshape(B, N, N, H, W)
         return self._gram
 
-    def data_step(self, V: torch.Tensor, I: torch.Tensor, mu) -> torch.Tensor:
+    def colour_compact(self) -> tuple[torch.Tensor, torch.Tensor] | None:
+        """ψ at each pixel's one colour, or None when some pixel sees several colours (mono sensor).
+
+        Returns ``(psi_c [B, N, U·V, P], colour [B, 1, 1, P] int64)`` with P = H·W, so that
+        ``psi[b, n, 3·k + colour[b, 0, 0, x], x] = psi_c[b, n, k, x]`` and ψ is zero at the other
+        colours. Computed once (ψ is fixed over the iterations).
+        """
+        if self._compact is False:
+            self._compact = None
+            B, N, C, H, W = self.psi.shape
+            if C % 3 == 0:
+                q = self.psi.reshape(B, N, C // 3, 3, H * W)
+                psi_c = torch.empty(B, N, C // 3, H * W, dtype=q.dtype, device=q.device)
+                seen = torch.zeros(B, 3, H * W, dtype=torch.bool, device=q.device)   # colours each pixel sees
+                for n in range(N):
+                    for k in range(C // 3):
+                        seen |= q[:, n, k].ne(0)
+                        torch.sum(q[:, n, k], 1, out=psi_c[:, n, k])   # exact: the other two terms are 0
+                if int(seen.sum(1).max()) <= 1:
+                    colour = seen[:, 1].to(torch.int64) + 2 * seen[:, 2].to(torch.int64)
+                    self._compact = (psi_c, colour.reshape(B, 1, 1, H * W))
+        return self._compact
+
+    def data_step(self, V: torch.Tensor, I: torch.Tensor, mu, overwrite: bool = False) -> torch.Tensor:
         """Closed-form ``argmin_L ½‖I − ΨL‖² + μ/2 ‖L − V‖²`` (Eq. 31, via Eq. 33).
 
         Computed as ``L = V + Ψᵀ (G + μI)⁻¹ (I − ΨV)``, algebraically equal to Eq. 34 but without
         its cancellation of large terms (Eq. 34 loses ~3 digits in float32 at μ = 1e-2).
         Pixels are processed in blocks of :attr:`block` so that each block of ψ is read from
         memory once and reused from cache for ΨV and Ψᵀy.
+
+        ``overwrite=True`` lets inference write L into V's memory (V is not needed afterwards);
+        it is ignored when autograd records.
         """
+        grad = torch.is_grad_enabled() and (any(t.requires_grad for t in (self.psi, V, I))
+                                            or isinstance(mu, torch.Tensor) and mu.requires_grad)
+        if not grad and self.colour_compact() is not None:
+            return self._data_step_compact(V if overwrite else V.clone(), I, mu)
         B, N, C, H, W = self.psi.shape
         P = H * W
         psi = self.psi.reshape(B, N, C, P)
         v = V.reshape(B, C, P)
         i = I.reshape(B, N, P)
         g = self.gram().reshape(B, N, N, P)
-        need_grad = torch.is_grad_enabled() and any(t.requires_grad for t in (self.psi, V, I)) \
-            or isinstance(mu, torch.Tensor) and mu.requires_grad and torch.is_grad_enabled()
-        out = None if need_grad else torch.empty_like(v)
+        out = None if grad else torch.empty_like(v)
         parts = []
         for s in range(0, P, self.block):
             e = min(P, s + self.block)
@@ -137,6 +180,37 @@ class SensingOperator:
                 torch.add(vb, (pb * y[:, :, None]).sum(1), out=out[..., s:e])
         res = torch.cat(parts, -1) if out is None else out
         return res.reshape(B, C, H, W)
+
+    def _data_step_compact(self, V: torch.Tensor, I: torch.Tensor, mu) -> torch.Tensor:
+        """The data step on the colour-compact ψ, in place on ``V [B, C, H, W]`` (no autograd).
+
+        Per pixel block: gather V at each pixel's colour (``[B, U·V, p]``), form the residual
+        ``I − ΨV``, solve the N×N system, add ``Ψᵀy`` and scatter back; the other colours of L
+        equal V's, since ψ is zero there.
+        """
+        psi_c, colour = self._compact
+        B, N, K, P = psi_c.shape
+        H, W = V.shape[-2:]
+        v = V.reshape(B, K, 3, P)
+        i = I.reshape(B, N, P)
+        g = self.gram().reshape(B, N, N, P)
+        step = self.block
+        tmp = torch.empty(B, K, min(step, P), dtype=V.dtype, device=V.device)
+        r = torch.empty(B, N, min(step, P), dtype=V.dtype, device=V.device)
+        for s in range(0, P, step):
+            e = min(P, s + step)
+            pb = psi_c[..., s:e]
+            index = colour[..., s:e].expand(B, K, 1, e - s)
+            vb = torch.gather(v[..., s:e], 2, index)[:, :, 0]      # [B, K, p]
+            t, rb = tmp[..., :e - s], r[..., :e - s]
+            for n in range(N):
+                torch.sum(torch.mul(pb[:, n], vb, out=t), 1, out=rb[:, n])
+            torch.sub(i[..., s:e], rb, out=rb)
+            y = solve_small(g[..., s:e, None], mu, rb[..., None])[..., 0]   # [B, N, p]
+            for n in range(N):
+                vb.addcmul_(pb[:, n], y[:, n, None])
+            v[..., s:e].scatter_(2, index, vb[:, :, None])
+        return V
 
     def data_step_eq34(self, V: torch.Tensor, I: torch.Tensor, mu) -> torch.Tensor:
         """Eq. 34 as written: ``Z = ΨᵀI/μ + V``, ``L = Z − Ψᵀ(G + μI)⁻¹ΨZ`` (kept for comparison)."""

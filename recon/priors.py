@@ -122,4 +122,6 @@ class LearnedProx(nn.Module):
         self.delta = nn.Parameter(torch.tensor(float(delta_init)))
 
     def forward(self, L: torch.Tensor) -> torch.Tensor:
-        return L + self.delta * self.residual(L)
+        if torch.is_grad_enabled():
+            return L + self.delta * self.residual(L)
+        return self.residual(L).mul_(self.delta).add_(L)   # inference: one pass, no new tensor

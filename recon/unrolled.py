@@ -93,7 +93,7 @@ class UnrolledHQS(nn.Module):
         mus = self.mus()
         for k, prox in enumerate(self.prox):
             if self.config.data_step == "closed-form":
-                L = op.data_step(V, I, mus[k])
+                L = op.data_step(V, I, mus[k], overwrite=True)   # V is not needed after this
             else:
                 L = op.gradient_step(L, V, I, mus[k], self.step[k])
             V = prox(L)

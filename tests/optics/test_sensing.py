@@ -120,3 +120,53 @@ def test_layout_round_trip():
 def test_operator_rejects_wrong_rank():
     with pytest.raises(ValueError, match="psi must be"):
         SensingOperator(torch.rand(1, 75, 4, 4))
+
+
+@pytest.mark.parametrize("N", [1, 2, 3, 4])
+@pytest.mark.parametrize("pattern", ["RGGB", "periodic"])
+def test_colour_compact_inference_equals_the_dense_path(N, pattern):
+    g = torch.Generator().manual_seed(N)
+    shape = (9, 11)
+    if pattern == "RGGB":
+        c = cfa.bayer(shape, "GBRG")
+    else:   # a 3×3 one-colour-per-pixel tile with unequal transmittances
+        tile = 0.8 * torch.nn.functional.one_hot(torch.tensor([[0, 1, 2], [2, 0, 1], [1, 1, 0]]), 3).float()
+        c = cfa.periodic(tile, shape)
+    psi = psi_to_channels(modulation.independent(N, (5, 5), c, g).double())[None]
+    V = torch.rand(1, 75, *shape, generator=g, dtype=torch.float64)
+    I = torch.rand(1, N, *shape, generator=g, dtype=torch.float64)
+    fast, dense = SensingOperator(psi), SensingOperator(psi, compact=False)
+    fast.block = 17                                          # several pixel blocks, a ragged last one
+    assert fast.colour_compact() is not None and dense.colour_compact() is None
+    with torch.no_grad():
+        ref = dense.data_step(V, I, 0.3)
+        assert torch.allclose(fast.gram(), dense.gram(), rtol=1e-13, atol=0)
+        assert torch.allclose(fast.data_step(V, I, 0.3), ref, rtol=1e-12, atol=1e-13)
+
+
+def test_mono_sensor_has_no_compact_form_and_still_solves():
+    g = torch.Generator().manual_seed(0)
+    psi = psi_to_channels(modulation.independent(2, (5, 5), cfa.mono((6, 7)), g).double())[None]
+    op = SensingOperator(psi)
+    assert op.colour_compact() is None
+    V = torch.rand(1, 75, 6, 7, generator=g, dtype=torch.float64)
+    I = torch.rand(1, 2, 6, 7, generator=g, dtype=torch.float64)
+    ref = _dense_solve(op, V, I, 1e-2)
+    assert ((op.data_step(V, I, 1e-2) - ref).norm() / ref.norm()) < 1e-10
+
+
+def test_overwrite_reuses_V_only_at_inference():
+    op, g = _op(2)
+    V = torch.rand(1, 75, 6, 7, generator=g, dtype=torch.float64)
+    I = torch.rand(1, 2, 6, 7, generator=g, dtype=torch.float64)
+    V0 = V.clone()
+    with torch.no_grad():
+        L = op.data_step(V, I, 0.5)
+        assert torch.equal(V, V0) and L.data_ptr() != V.data_ptr()   # default: V untouched
+        L2 = op.data_step(V, I, 0.5, overwrite=True)
+        assert L2.data_ptr() == V.data_ptr() and torch.allclose(L2, L, rtol=1e-13, atol=0)
+    Vg = V0.clone().requires_grad_(True)
+    L3 = op.data_step(Vg, I, 0.5, overwrite=True)                 # autograd: overwrite is ignored
+    assert torch.equal(Vg.detach(), V0) and torch.allclose(L3.detach(), L, rtol=1e-12, atol=1e-13)
+    L3.sum().backward()
+    assert Vg.grad is not None and torch.isfinite(Vg.grad).all()

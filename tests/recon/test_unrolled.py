@@ -80,3 +80,17 @@ def test_hqs_tv_improves_on_min_norm_for_a_smooth_scene():
     err_mn = (MinNorm()(shots, psi) - lf).pow(2).mean()
     err_tv = (HQSTV(HQSTVParams(iterations=10))(shots, psi) - lf).pow(2).mean()
     assert err_tv < 0.5 * err_mn
+
+
+@pytest.mark.parametrize("N", [1, 3])
+@pytest.mark.parametrize("prior", ["conv2d", "multiscale"])
+def test_inference_fast_path_equals_the_autograd_path(N, prior):
+    """No-grad inference (colour-compact data step in place, in-place prox) = the training graph."""
+    I, psi, _ = _batch(N=N, size=16)
+    torch.manual_seed(0)
+    model = UnrolledHQS(ModelConfig(iterations=3, features=8, prior=prior))
+    with torch.no_grad():
+        fast = model(I, psi)
+    slow = model(I, psi)   # autograd records: dense data step, out-of-place prox
+    assert slow.requires_grad
+    assert torch.allclose(fast, slow.detach(), atol=1e-5, rtol=0)
