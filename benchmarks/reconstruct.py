@@ -8,7 +8,8 @@ For each method and model size, and N = 1 and 3: the wall time of the full recon
 floor/achieved, and the peak resident memory of a fresh process. Each figure is the best of
 ``--repeats`` runs (floor and reconstruction alternate in the same process), since a shared
 2-core machine has noisy timings. ``--big`` also reconstructs
-a 2000×3000 sensor with tiles and reports its peak memory (target ≤ 8 GB).
+a 2000×3000 sensor with tiles of 256 from the colour-compact ψ that ``lfcam reconstruct`` holds,
+and reports its peak memory (target ≤ 8 GB).
 Weights are random: speed and memory do not depend on their values.
 """
 from __future__ import annotations
@@ -30,8 +31,8 @@ CONFIGS = {
 def _measure(kind, cfg, n_shots, threads, shape, tile, repeats, q):
     import torch
 
+    from lfio.calibration import CompactPsi
     from optics import cfa, modulation
-    from optics.layout import psi_to_channels
     from recon.baselines import HQSTV, MinNorm
     from recon.methods import LearnedMethod
     from recon.tiling import reconstruct_tiled
@@ -40,7 +41,14 @@ def _measure(kind, cfg, n_shots, threads, shape, tile, repeats, q):
     torch.set_num_threads(threads)
     h, w = shape
     g = torch.Generator().manual_seed(0)
-    psi = modulation.independent(n_shots, (5, 5), cfa.bayer((h, w)), g)
+    if tile is None:
+        psi = modulation.independent(n_shots, (5, 5), cfa.bayer((h, w)), g)
+    else:
+        # what `lfcam reconstruct` holds for a Bayer sensor: ψ streamed from the calibration file
+        # into its colour-compact form (lfio.calibration.CompactPsi), never the dense array
+        values = torch.rand(n_shots, 5, 5, h, w, generator=g).numpy()
+        colour = cfa.bayer((h, w)).argmax(-1).to(torch.int8).numpy()
+        psi = CompactPsi(values=values, colour=colour)
     shots = torch.rand(n_shots, h, w, generator=g) * 10
     floor = None
     if kind == "learned":

@@ -13,10 +13,16 @@ Arrays:
   exposure time ψ refers to: a session shot at exposure t scales ψ by t / exposure), ``residuals``.
 
 Writers: ``calibrate`` and the simulators (the true ψ). Readers: ``recon``, ``calibrate --check``.
+
+Behind a one-colour-per-pixel CFA (Bayer) two thirds of ``psi`` are zeros. ``load(path,
+compact=True)`` (what ``lfcam reconstruct`` uses) streams ``psi`` from the file view by view into
+a :class:`CompactPsi` — a third of the memory, the dense array never held — and skips ``psi_std``;
+for a 2000×3000 sensor at N = 3 that is 1.8 GB instead of 5.4 GB (+ 5.4 GB of ``psi_std``).
 """
 from __future__ import annotations
 
 import json
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -32,8 +38,77 @@ class CalibrationError(ValueError):
 
 
 @dataclass
+class CompactPsi:
+    """ψ of a sensor whose pixels each see one colour, held without the structural zeros.
+
+    ``values [N, U, V, H, W]`` float32 is ψ at each pixel's own colour, ``colour [H, W]`` int8 that
+    colour (0 R, 1 G, 2 B): dense ``psi[n, u, v, y, x, c] = values[n, u, v, y, x] · [c = colour[y, x]]``.
+    """
+    values: np.ndarray
+    colour: np.ndarray
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        return (*self.values.shape, 3)
+
+    @property
+    def ndim(self) -> int:
+        return 6
+
+    def dense(self, rows: slice = slice(None), cols: slice = slice(None)) -> np.ndarray:
+        """The dense ψ ``[N, U, V, h, w, 3]`` of a window of the sensor (exact)."""
+        onehot = self.colour[rows, cols, None] == np.arange(3, dtype=self.colour.dtype)
+        return self.values[:, :, :, rows, cols, None] * onehot
+
+    @classmethod
+    def from_dense(cls, psi: np.ndarray) -> "CompactPsi | None":
+        """The compact form of a dense ``psi [N, U, V, H, W, 3]``, or None if a pixel sees two colours."""
+        seen = np.zeros(psi.shape[3:], bool)
+        for block in psi.reshape(-1, *psi.shape[3:]):
+            seen |= block != 0
+        if seen.sum(-1).max(initial=0) > 1:
+            return None
+        return cls(values=psi.sum(-1, dtype=np.float32), colour=_colour_index(seen))
+
+
+def _colour_index(seen: np.ndarray) -> np.ndarray:
+    """``seen [H, W, 3]`` (at most one True per pixel) → colour index ``[H, W]`` int8 (0 where none)."""
+    return (seen[..., 1] * np.int8(1) + seen[..., 2] * np.int8(2)).astype(np.int8)
+
+
+def _read_psi_compact(path: Path) -> CompactPsi | None:
+    """Stream ``psi`` out of the ``.npz`` one [H, W, 3] view at a time into a :class:`CompactPsi`.
+
+    None when the array is not a C-ordered float [N, U, V, H, W, 3] or some pixel sees two colours
+    (a mono sensor): the caller then loads it densely.
+    """
+    with zipfile.ZipFile(path) as zf, zf.open("psi.npy") as f:
+        version = np.lib.format.read_magic(f)
+        read_header = np.lib.format.read_array_header_1_0 if version == (1, 0) \
+            else np.lib.format.read_array_header_2_0
+        shape, fortran, dtype = read_header(f)
+        if fortran or len(shape) != 6 or shape[-1] != 3 or dtype.kind != "f":
+            return None
+        N, U, V, H, W, _ = shape
+        values = np.empty((N, U, V, H, W), np.float32)
+        seen = np.zeros((H, W, 3), bool)
+        nbytes = H * W * 3 * dtype.itemsize
+        flat = values.reshape(N * U * V, H, W)
+        for k in range(N * U * V):
+            buf = f.read(nbytes)
+            if len(buf) != nbytes:
+                raise CalibrationError(f"{path}: psi is truncated")
+            view = np.frombuffer(buf, dtype).reshape(H, W, 3)
+            seen |= view != 0
+            view.sum(-1, dtype=np.float32, out=flat[k])
+    if seen.sum(-1).max(initial=0) > 1:
+        return None
+    return CompactPsi(values=values, colour=_colour_index(seen))
+
+
+@dataclass
 class Calibration:
-    psi: np.ndarray
+    psi: np.ndarray | CompactPsi
     dark: np.ndarray
     flat: np.ndarray
     bad_pixels: np.ndarray
@@ -71,6 +146,8 @@ class Calibration:
                 raise CalibrationError(f"{where}: {name} is {list(a.shape)}, expected [{H}, {W}]")
         if self.psi_std is not None and self.psi_std.shape != p.shape:
             raise CalibrationError(f"{where}: psi_std shape {list(self.psi_std.shape)} differs from psi")
+        if isinstance(p, CompactPsi):
+            p = p.values
         if not all(np.isfinite(p[n]).all() for n in range(p.shape[0])):   # per shot: bounded temporaries
             raise CalibrationError(f"{where}: psi contains NaN or infinite values")
 
@@ -78,6 +155,8 @@ class Calibration:
 def save(path: str | Path, cal: Calibration) -> None:
     """Write atomically (an existing file is replaced only once the new one is complete)."""
     cal.validate(str(path))
+    if isinstance(cal.psi, CompactPsi):
+        raise TypeError("save() takes a dense psi (a CompactPsi is an in-memory form for reconstruction)")
     meta = dict(cal.meta)
     meta["format_version"] = FORMAT_VERSION
     arrays = {"psi": cal.psi.astype(np.float32, copy=False), "dark": cal.dark.astype(np.float32),
@@ -89,7 +168,9 @@ def save(path: str | Path, cal: Calibration) -> None:
         np.savez_compressed(tmp, **arrays)
 
 
-def load(path: str | Path) -> Calibration:
+def load(path: str | Path, compact: bool = False) -> Calibration:
+    """Read a calibration file. ``compact=True``: ψ as a :class:`CompactPsi` when the sensor has
+    one colour per pixel (streamed, the dense array never held) and no ``psi_std``."""
     path = Path(path)
     if not path.is_file():
         raise CalibrationError(f"{path}: no such calibration file")
@@ -98,9 +179,12 @@ def load(path: str | Path) -> Calibration:
             missing = [k for k in ("psi", "dark", "flat", "bad_pixels", "meta") if k not in z]
             if missing:
                 raise CalibrationError(f"{path}: not a calibration file (missing {', '.join(missing)})")
-            cal = Calibration(psi=z["psi"].astype(np.float32, copy=False), dark=z["dark"], flat=z["flat"],
-                              bad_pixels=z["bad_pixels"].astype(bool), meta=json.loads(str(z["meta"])),
-                              psi_std=z["psi_std"] if "psi_std" in z else None)
+            psi = _read_psi_compact(path) if compact else None
+            if psi is None:
+                psi = z["psi"].astype(np.float32, copy=False)
+            std = z["psi_std"] if "psi_std" in z and not compact else None
+            cal = Calibration(psi=psi, dark=z["dark"], flat=z["flat"], bad_pixels=z["bad_pixels"].astype(bool),
+                              meta=json.loads(str(z["meta"])), psi_std=std)
     except CalibrationError:
         raise
     except Exception as e:

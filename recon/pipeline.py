@@ -23,7 +23,7 @@ from recon.tiling import auto_tile, reconstruct_tiled
 @dataclass
 class Inputs:
     shots: np.ndarray          # [N, H, W] normalised
-    psi: np.ndarray            # [N, U, V, H, W, 3], scaled to the session's exposure
+    psi: np.ndarray | calib_io.CompactPsi   # [N, U, V, H, W, 3], scaled to the session's exposure
     meta: dict = field(default_factory=dict)
 
 
@@ -34,7 +34,10 @@ def training_scale(psi: np.ndarray, exposure_scale: np.ndarray) -> float:
     ``psi [N, U, V, H, W, 3]``; ``exposure_scale [N]`` multiplies each shot's ψ.
     """
     U, V = psi.shape[1:3]
-    mean_sum = float(np.mean(psi.sum(axis=(1, 2, 5)).mean(axis=(1, 2)) * exposure_scale))
+    # per shot, the mean over pixels of Σ_{u,v,c} ψ (a CompactPsi holds only the non-zero colour)
+    per_shot = psi.values.mean(axis=(3, 4)).sum(axis=(1, 2)) if isinstance(psi, calib_io.CompactPsi) \
+        else psi.mean(axis=(3, 4)).sum(axis=(1, 2, 3))
+    mean_sum = float(np.mean(per_shot * exposure_scale))
     if not mean_sum > 0:
         raise calib_io.CalibrationError("the calibration's psi is zero everywhere")
     return (U * V / 2) / mean_sum
@@ -43,7 +46,7 @@ def training_scale(psi: np.ndarray, exposure_scale: np.ndarray) -> float:
 def load_inputs(session_dir: str | Path, calibration_path: str | Path) -> Inputs:
     """Read shots and ψ; refuse a calibration whose N, sensor geometry or CFA differs."""
     session = Session.open(session_dir)
-    cal = calib_io.load(calibration_path)
+    cal = calib_io.load(calibration_path, compact=True)
     sensor = session.sensor
     n_shots = session.n_shots
     if n_shots == 0:
@@ -69,12 +72,13 @@ def load_inputs(session_dir: str | Path, calibration_path: str | Path) -> Inputs
     # I = ΨL is unchanged by scaling I and Ψ together; the networks were trained on ψ of a given
     # scale (U(0, 1) × Bayer), so bring the camera's ψ to that scale.
     s = training_scale(cal.psi, scale)
-    psi = cal.psi   # scaled in place: for a 2000×3000 sensor ψ alone is N × 1.8 GB
-    psi *= (scale * s)[:, None, None, None, None, None]
+    psi = cal.psi   # scaled in place: for a 2000×3000 sensor ψ is N × 0.6 GB compact (1.8 GB dense)
+    values = psi.values if isinstance(psi, calib_io.CompactPsi) else psi
+    values *= (scale * s).reshape(-1, *([1] * (values.ndim - 1)))
     shots = shots * s
     bad = cal.bad_pixels
     if bad.any():
-        psi[:, :, :, bad, :] = 0.0
+        values[:, :, :, bad] = 0.0
         shots[:, bad] = 0.0
     meta = {"session": str(session_dir), "calibration": str(calibration_path), "n_shots": n_shots,
             "exposure_scale": scale.tolist(), "training_scale": s, "bad_pixels": int(bad.sum())}
@@ -84,7 +88,8 @@ def load_inputs(session_dir: str | Path, calibration_path: str | Path) -> Inputs
 def run(method, inputs: Inputs, device: str = "cpu", tile: int = 0, progress=None) -> np.ndarray:
     """Reconstruct ``[U, V, H, W, 3]`` with ``method`` over tiles of ``tile`` pixels (0: automatic)."""
     tile = tile or auto_tile(inputs.shots.shape[1:])
-    return reconstruct_tiled(method, torch.from_numpy(inputs.shots), torch.from_numpy(inputs.psi),
+    psi = inputs.psi if isinstance(inputs.psi, calib_io.CompactPsi) else torch.from_numpy(inputs.psi)
+    return reconstruct_tiled(method, torch.from_numpy(inputs.shots), psi,
                              margin=method.margin, tile=tile, device=device, progress=progress)
 
 

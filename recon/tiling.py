@@ -11,6 +11,7 @@ from typing import Callable
 import numpy as np
 import torch
 
+from lfio.calibration import CompactPsi
 from optics.layout import channels_to_lf, psi_to_channels
 
 Reconstructor = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
@@ -30,19 +31,25 @@ def _starts(n: int, core: int) -> list[int]:
     return list(range(0, n, core)) if n > core else [0]
 
 
-def reconstruct_tiled(fn: Reconstructor, shots: torch.Tensor | np.ndarray, psi: torch.Tensor | np.ndarray,
+def reconstruct_tiled(fn: Reconstructor, shots: torch.Tensor | np.ndarray,
+                      psi: torch.Tensor | np.ndarray | CompactPsi,
                       margin: int, tile: int = 256, device: str | torch.device = "cpu",
                       progress: Callable[[int, int], None] | None = None) -> np.ndarray:
     """Run ``fn`` over tiles; returns the light field ``[U, V, H, W, 3]`` float32.
 
     ``shots [N, H, W]``; ``psi [N, U, V, H, W, 3]`` (file layout, sliced per tile so the
     channel-first copy of ψ never exists at full size); ``fn(shots [1, N, h, w],
-    psi [1, N, C, h, w]) → [1, C, h, w]``. ``tile`` is the core size in pixels.
+    psi [1, N, C, h, w]) → [1, C, h, w]``. ``tile`` is the core size in pixels. A
+    :class:`~lfio.calibration.CompactPsi` is expanded to dense per tile only.
     """
     if tile % 2 or margin % 2:
         raise ValueError(f"tile ({tile}) and margin ({margin}) must be even (stride-2 priors keep their phase)")
     shots = torch.as_tensor(shots)
-    psi = torch.as_tensor(psi)
+    if isinstance(psi, CompactPsi):
+        window = lambda rows, cols: torch.from_numpy(psi.dense(rows, cols))   # noqa: E731
+    else:
+        psi = torch.as_tensor(psi)
+        window = lambda rows, cols: psi[:, :, :, rows, cols]   # noqa: E731
     N, U, V, H, W, L = psi.shape
     if shots.shape != (N, H, W):
         raise ValueError(f"shots {list(shots.shape)} do not match psi {list(psi.shape)}")
@@ -54,7 +61,7 @@ def reconstruct_tiled(fn: Reconstructor, shots: torch.Tensor | np.ndarray, psi: 
         for x in xs:
             y0, y1 = max(0, y - margin), min(H, y + tile + margin)
             x0, x1 = max(0, x - margin), min(W, x + tile + margin)
-            p = psi_to_channels(psi[:, :, :, y0:y1, x0:x1].to(device, torch.float32))[None]
+            p = psi_to_channels(window(slice(y0, y1), slice(x0, x1)).to(device, torch.float32))[None]
             s = shots[None, :, y0:y1, x0:x1].to(device, torch.float32)
             with torch.no_grad():
                 r = fn(s, p)[0]

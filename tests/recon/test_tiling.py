@@ -1,8 +1,10 @@
 import numpy as np
 import torch
 
+from lfio.calibration import CompactPsi
 from optics import cfa, modulation
 from optics.layout import channels_to_lf, psi_to_channels
+from recon.baselines import MinNorm
 from recon.methods import LearnedMethod
 from recon.tiling import reconstruct_tiled
 from recon.unrolled import ModelConfig, UnrolledHQS
@@ -29,3 +31,14 @@ def test_tiled_equals_untiled():
     # with too small a margin the tiles would differ: the margin matters
     bad = reconstruct_tiled(method, shots, psi, margin=2, tile=16)
     assert np.abs(bad - whole).max() > 1e-3
+
+
+def test_tiling_from_a_compact_psi_equals_the_dense_psi():
+    g = torch.Generator().manual_seed(3)
+    psi = modulation.independent(2, (5, 5), cfa.bayer((30, 26)), g)
+    shots = torch.rand(2, 30, 26, generator=g)
+    compact = CompactPsi.from_dense(psi.numpy())
+    method = MinNorm()
+    a = reconstruct_tiled(method, shots, psi, margin=2, tile=10)
+    b = reconstruct_tiled(method, shots, compact, margin=2, tile=10)
+    assert np.array_equal(a, b)
