@@ -29,9 +29,9 @@ class DataConfig:
     batch: int = 8
     views: tuple[int, int] = (5, 5)
     n_shots: list[int] = field(default_factory=lambda: [1])   # N drawn from this list per batch
-    ccm: str = "independent"
+    ccm: str | list[str] = "independent"   # a list: each sample draws its CCM model from it
     cfa: str = "RGGB"
-    noise: str = "none"
+    noise: str | list[str] = "none"        # a list: each sample draws its noise level from it
     gamma_range: tuple[float, float] = (0.6, 1.0)
     disparity_sigma: float = 0.4
     disparity_max: float = 1.5
@@ -132,22 +132,36 @@ class PatchSampler:
         self.rng.bit_generator.state = state
 
 
-def simulate_batch(lf: torch.Tensor, n_shots: int, ccm: str, cfa_spec: str, noise_spec: str,
-                   generator: torch.Generator) -> dict:
+def as_choices(spec: str | list[str]) -> list[str]:
+    """A setting that may be one value or a list to draw from (repeat an entry to weight it)."""
+    return [spec] if isinstance(spec, str) else list(spec)
+
+
+def _draw(choices: list[str], generator: torch.Generator) -> str:
+    return choices[int(torch.randint(len(choices), (1,), generator=generator))] if len(choices) > 1 else choices[0]
+
+
+def simulate_batch(lf: torch.Tensor, n_shots: int, ccm: str | list[str], cfa_spec: str,
+                   noise_spec: str | list[str], generator: torch.Generator) -> dict:
     """Draw ψ per sample, render the shots (Eq. 5) and corrupt them (Eq. 37) if asked.
 
+    ``ccm`` and ``noise_spec`` may be lists: each sample draws its CCM model and noise level.
     ``lf [B, U, V, h, w, 3]`` → ``{"lf": [B, C, h, w], "psi": [B, N, C, h, w], "shots": [B, N, h, w]}``.
     """
     B, U, V, h, w, _ = lf.shape
     # A random Bayer phase offset per sample would change the CFA; we keep it fixed (the camera's).
     c = cfa_mod.make(cfa_spec, (h, w))
-    psis = [modulation.sample(ccm, n_shots, (U, V), c, generator)[0] for _ in range(B)]
+    ccms, noises = as_choices(ccm), as_choices(noise_spec)
+    psis = [modulation.sample(_draw(ccms, generator), n_shots, (U, V), c, generator)[0] for _ in range(B)]
     psi = psi_to_channels(torch.stack(psis))
     target = lf_to_channels(lf)
     shots = SensingOperator(psi).A(target)
-    sensor = noise.parse(noise_spec)
-    if sensor is not None:
+    if noises != ["none"]:
         # the sensor sees each view's share of the aperture; the network keeps the ψ scale it trains on
         f = modulation.aperture_fraction((U, V))
-        shots = noise.approx(shots * f, sensor, generator) / f
+        noisy = []
+        for b in range(B):
+            sensor = noise.parse(_draw(noises, generator))
+            noisy.append(shots[b] if sensor is None else noise.approx(shots[b] * f, sensor, generator) / f)
+        shots = torch.stack(noisy)
     return {"lf": target, "psi": psi, "shots": shots}

@@ -32,7 +32,7 @@ from optics import cfa as cfa_mod
 from optics import modulation
 from optics.layout import lf_to_channels, psi_to_channels
 from optics.sensing import SensingOperator
-from recon.data import DataConfig, PatchSampler, simulate_batch
+from recon.data import DataConfig, PatchSampler, as_choices, simulate_batch
 from recon.metrics import psnr
 from recon.models import save_model
 from recon.tiling import reconstruct_tiled
@@ -145,7 +145,8 @@ def validate(cfg: TrainConfig) -> None:
         (m.prior in PRIORS, f"unknown prior {m.prior!r}; expected one of {', '.join(PRIORS)}"),
         (m.data_step in DATA_STEPS, f"unknown data step {m.data_step!r}; expected one of {', '.join(DATA_STEPS)}"),
         (m.iterations >= 1 and m.features >= 1, "model.iterations and model.features must be >= 1"),
-        (d.ccm in CCM_MODELS, f"unknown CCM model {d.ccm!r}; expected one of {', '.join(CCM_MODELS)}"),
+        (bool(as_choices(d.ccm)) and all(m in CCM_MODELS for m in as_choices(d.ccm)),
+         f"unknown CCM model in {d.ccm!r}; expected one or a list of {', '.join(CCM_MODELS)}"),
         (bool(d.n_shots) and all(n >= 1 for n in d.n_shots), "data.n_shots must list shot counts >= 1"),
         (0.0 <= d.synthetic_share <= 1.0, "data.synthetic_share must be in [0, 1]"),
         (d.synthetic_textures in ("none", "natural"),
@@ -157,7 +158,8 @@ def validate(cfg: TrainConfig) -> None:
         if not ok:
             raise ConfigError(msg)
     try:
-        noise.parse(d.noise)
+        for spec in as_choices(d.noise):
+            noise.parse(spec)
         make_cfa(d.cfa, (2, 2))
     except ValueError as e:
         raise ConfigError(str(e)) from None

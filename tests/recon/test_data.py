@@ -1,4 +1,5 @@
 import numpy as np
+import pytest
 
 from lfio.lightfield import save_npz, view_grid
 from recon.data import DataConfig, PatchSampler
@@ -49,3 +50,23 @@ def test_natural_synthetic_patches_use_the_texture_bank(tmp_path):
     assert len(sampler.textures) == 1 + 6           # the central view + the bundled photographs
     p = sampler.patch()
     assert p.shape == (5, 5, 16, 16, 3) and 0 <= p.min() and p.max() <= 1
+
+
+def test_simulate_batch_draws_ccm_and_noise_per_sample():
+    import torch
+
+    from optics.sensing import SensingOperator
+    from recon.data import simulate_batch
+
+    g = torch.Generator().manual_seed(0)
+    lf = torch.rand(16, 5, 5, 16, 16, 3, generator=g) * 0.5 + 0.25
+    b = simulate_batch(lf, 2, ["independent", "pinhole"], "RGGB", ["none", "high"], g)
+    # independent ψ draws every value afresh; a pinhole mask repeats each mask pixel's value
+    distinct = torch.tensor([torch.unique(p).numel() / p.numel() for p in b["psi"]])
+    kinds = distinct < 0.1
+    assert 0 < int(kinds.sum()) < 16
+    clean = SensingOperator(b["psi"]).A(b["lf"])
+    noisy = (b["shots"] - clean).abs().amax(dim=(1, 2, 3)) > 1e-4
+    assert 0 < int(noisy.sum()) < 16
+    with pytest.raises(ValueError):
+        simulate_batch(lf[:2], 1, ["independent", "nope"], "RGGB", "none", torch.Generator().manual_seed(1))

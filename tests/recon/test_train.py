@@ -120,3 +120,12 @@ def test_sigterm_leaves_a_checkpoint(tmp_path):
     import json
     with safe_open(str(tmp_path / "t" / "checkpoint.safetensors"), "pt") as f:
         assert json.loads(f.metadata()["state"])["step"] >= 10
+
+
+def test_ccm_and_noise_lists_are_validated(tmp_path):
+    cfg = load_config(None, ['data.ccm=["independent", "interpolated"]', 'data.noise=["none", "low"]'])
+    assert cfg.data.ccm == ["independent", "interpolated"] and cfg.data.noise == ["none", "low"]
+    with pytest.raises(ConfigError, match="CCM"):
+        load_config(None, ['data.ccm=["independent", "pinhol"]'])
+    with pytest.raises(ConfigError, match="noise"):
+        load_config(None, ['data.noise=["none", "loud"]'])
