@@ -29,6 +29,15 @@ SHIPS = [  # shipped name, run, N it is validated at
 ]
 
 
+# how a run started, where it did not start from scratch (shown in the card's "steps" row)
+LINEAGE = {
+    "cf-hqs-n23": "warm-started (`--init`) from cf-hqs-n1 at step 1600 (0.58 h)",
+    "cf-hqs-n23-robust": ("cf-hqs-n1 to step 1600 (0.58 h), then cf-hqs-n23 (noiseless, independent ψ) "
+                          "to step 4723, then this run's CCM / noise mix; steps and hours count from the "
+                          "cf-hqs-n23 start"),
+}
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--val", default="../shared/data/lightfields/val/Begonia")
@@ -67,7 +76,7 @@ def main():
 | inference cost | {gflop:.0f} GFLOP per 376×541 light field (convolutions) |
 | trained for | N = {card.get('n_shots')} shot(s), `{card.get('ccm')}` ψ, CFA {card.get('cfa')}, noise {card.get('noise')} |
 | data | {', '.join(card.get('train', []))} (5 real light fields, central 5×5 views) + dead leaves, share {card.get('synthetic_share')} |
-| steps | {card.get('steps')} (batch 8, 48×48 patches) |
+| steps | {card.get('steps')} (batch 8, 48×48 patches){'; ' + LINEAGE[run] if run in LINEAGE else ''} |
 | wall time | {card.get('hours'):.2f} h of training |
 | hardware | one CPU thread ({platform.processor() or platform.machine()}), sharing a 2-core machine |
 | recipe | configs/{run}.toml (L1, Adam β = (0.9, 0.98), ε = 1e-5, gradient values clipped to ±1, lr 1e-3) |
