@@ -10,7 +10,7 @@
 # lfcam runs from the source tree (PYTHONPATH), nothing is installed.
 set -euo pipefail
 MINUTES=${MINUTES:-8}
-RUNS=${RUNS:-"cf-hqs-n1 cf-hqs-n23 ss-hqs-n1"}
+RUNS=${RUNS:-"cf-hqs-n1 cf-hqs-n23-robust ss-hqs-n1 ms-hqs-n1"}   # 4 runs x 2 files: the 8 that come back
 OUT=${OUT:-/tmp/gpu_out}
 export PYTHONPATH=$PWD
 command -v nvidia-smi >/dev/null && nvidia-smi -L
