@@ -23,8 +23,13 @@ from recon.train import Validator
 
 SHIPS = [  # shipped name, run, N it is validated at
     ("cf-hqs-n1", "cf-hqs-n1", 1),
-    ("cf-hqs-n2", "cf-hqs-n23", 2),
-    ("cf-hqs-n3", "cf-hqs-n23", 3),
+    # the defaults for N = 2, 3 must hold up on the camera's ψ with noise: re-ship them from the
+    # robust run only once benchmarks/robustness.py shows it at least as good as the shipped ones there
+    ("cf-hqs-n2", "cf-hqs-n23-robust", 2),
+    ("cf-hqs-n3", "cf-hqs-n23-robust", 3),
+    # best on the noiseless independent-ψ protocol, but not for noisy interpolated ψ (docs/training.md)
+    ("cf-hqs-n2-noiseless", "cf-hqs-n23", 2),
+    ("cf-hqs-n3-noiseless", "cf-hqs-n23", 3),
     ("ss-hqs-n1", "ss-hqs-n1", 1),
 ]
 
@@ -35,6 +40,15 @@ LINEAGE = {
     "cf-hqs-n23-robust": ("cf-hqs-n1 to step 1600 (0.58 h), then cf-hqs-n23 (noiseless, independent ψ) "
                           "to step 4723, then this run's CCM / noise mix; steps and hours count from the "
                           "cf-hqs-n23 start"),
+}
+
+
+# card rows for models with a known limit
+WARNINGS = {
+    n: ("| limits | trained noiseless on independent ψ only: with interpolated-model ψ and sensor noise it "
+        "collapses (14.5 dB against 25.8 for cf-hqs-n3 on a Begonia crop, docs/training.md); use it for "
+        "simulations and low-noise captures, cf-hqs-nN otherwise |\n")
+    for n in ("cf-hqs-n2-noiseless", "cf-hqs-n3-noiseless")
 }
 
 
@@ -80,7 +94,7 @@ def main():
 | wall time | {card.get('hours'):.2f} h of training |
 | hardware | one CPU thread ({platform.processor() or platform.machine()}), sharing a 2-core machine |
 | recipe | configs/{run}.toml (L1, Adam β = (0.9, 0.98), ε = 1e-5, gradient values clipped to ±1, lr 1e-3) |
-| **validation PSNR** | **{val:.2f} dB** on Begonia (whole 5×5 light field, no crop, noiseless, independent ψ seed 0, N = {n}) |
+{WARNINGS.get(name, '')}| **validation PSNR** | **{val:.2f} dB** on Begonia (whole 5×5 light field, no crop, noiseless, independent ψ seed 0, N = {n}) |
 
 Measured by `scripts/ship_models.py` ({val_s:.0f} s); rerun with `lfcam train configs/{run}.toml --resume`
 to train further. Validation during training (N = {card.get('n_shots')}{' drawn per batch; logged at the run''s val_shots' if len(card.get('n_shots') or []) > 1 else ''}):
