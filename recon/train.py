@@ -178,14 +178,23 @@ def _unb64(s: str) -> torch.Tensor:
 
 
 def save_checkpoint(path: Path, model: torch.nn.Module, opt: torch.optim.Optimizer, state: dict) -> None:
-    tensors = {f"model.{k}": v.detach().contiguous().cpu() for k, v in model.state_dict().items()}
+    """Model weights + run state in ``path``; the optimiser state beside it in
+    ``optimizer.<step>.safetensors`` (two files stay under 20 MB each for a repository, and Adam's
+    moments are twice the weights). The optimiser file is written first and named by ``path``'s
+    metadata, so an interrupted save leaves the previous pair intact; older ones are then removed."""
     osd = opt.state_dict()
-    for pid, st in osd["state"].items():
-        for k, v in st.items():
-            tensors[f"optim.{pid}.{k}"] = v.detach().contiguous().cpu().reshape(v.shape)
-    meta = {"state": json.dumps(state), "param_groups": json.dumps(osd["param_groups"])}
+    opt_tensors = {f"optim.{pid}.{k}": v.detach().contiguous().cpu().reshape(v.shape)
+                   for pid, st in osd["state"].items() for k, v in st.items()}
+    opt_name = f"optimizer.{state['step']}.safetensors"
+    with atomic_path(path.parent / opt_name) as tmp:
+        save_file(opt_tensors, str(tmp))
+    tensors = {f"model.{k}": v.detach().contiguous().cpu() for k, v in model.state_dict().items()}
+    meta = {"state": json.dumps(state), "param_groups": json.dumps(osd["param_groups"]), "optimizer_file": opt_name}
     with atomic_path(path) as tmp:
         save_file(tensors, str(tmp), metadata=meta)
+    for old in path.parent.glob("optimizer.*.safetensors"):
+        if old.name != opt_name:
+            old.unlink()
 
 
 def load_checkpoint(path: Path, model: torch.nn.Module, opt: torch.optim.Optimizer) -> dict:
@@ -194,6 +203,11 @@ def load_checkpoint(path: Path, model: torch.nn.Module, opt: torch.optim.Optimiz
     with safe_open(str(path), "pt") as f:
         meta = f.metadata()
     tensors = load_file(str(path))
+    if "optimizer_file" in meta:   # checkpoints before 2026-12-16 hold the optimiser state themselves
+        opt_path = path.parent / meta["optimizer_file"]
+        if not opt_path.is_file():
+            raise ConfigError(f"{path}: its optimiser state {opt_path.name} is missing beside it")
+        tensors.update(load_file(str(opt_path)))
     model.load_state_dict({k[6:]: v for k, v in tensors.items() if k.startswith("model.")})
     osd = opt.state_dict()
     state: dict = {}

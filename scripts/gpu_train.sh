@@ -5,12 +5,12 @@
 #
 # Here, before the call:   .venv/bin/python scripts/gpu_prepare_data.py      (writes gpu_data/)
 # Device tool:             run(command="bash scripts/gpu_train.sh", carry=["gpu_data"], timeout_s=600)
-# Afterwards, here:        cp <files_at>/<run>/{checkpoint.safetensors,log.csv} runs/<run>/ and resume on CPU.
+# Afterwards, here:        cp <files_at>/<run>/{checkpoint,optimizer.*}.safetensors <files_at>/<run>/log.csv runs/<run>/ and resume on CPU.
 # The device image has PyTorch, numpy, OpenCV, safetensors, tqdm, matplotlib and scikit-image;
 # lfcam runs from the source tree (PYTHONPATH), nothing is installed.
 set -euo pipefail
 MINUTES=${MINUTES:-8}
-RUNS=${RUNS:-"cf-hqs-n1 cf-hqs-n23-robust ss-hqs-n1 ms-hqs-n1"}   # 4 runs x 2 files: the 8 that come back
+RUNS=${RUNS:-"cf-hqs-n23-robust ms-hqs-n1"}   # up to 3 files a run (checkpoint, optimiser, log): at most 8 come back
 OUT=${OUT:-/tmp/gpu_out}
 export PYTHONPATH=$PWD
 command -v nvidia-smi >/dev/null && nvidia-smi -L
@@ -18,6 +18,7 @@ DEVICE=${DEVICE:-cuda}
 for r in $RUNS; do
   mkdir -p "$OUT/$r"
   cp "runs/$r/checkpoint.safetensors" "runs/$r/log.csv" "$OUT/$r/"
+  cp runs/$r/optimizer.*.safetensors "$OUT/$r/" 2>/dev/null || true   # two-file checkpoints
   # SIGTERM at the deadline: lfcam train saves a checkpoint on SIGTERM and Ctrl-C
   timeout "${MINUTES}m" python3 -m lfcam train "configs/$r.toml" --resume --device "$DEVICE" \
       --out "$OUT/$r" --set 'data.train=["gpu_data/train"]' --set 'run.val="gpu_data/val/Begonia"' \
@@ -28,6 +29,6 @@ wait || true
 for r in $RUNS; do
   tail -n 3 "$OUT/$r.out" || true
   tail -n 2 "$OUT/$r/log.csv"
-  # at most 8 files come back: keep the checkpoint and the log of each run
+  # at most 8 files come back: keep the checkpoint, optimiser state and log of each run
   rm -f "$OUT/$r/model.safetensors" "$OUT/$r/model.json" "$OUT/$r/curves.png" "$OUT/$r/config.json" "$OUT/$r.out"
 done

@@ -129,3 +129,34 @@ def test_ccm_and_noise_lists_are_validated(tmp_path):
         load_config(None, ['data.ccm=["independent", "pinhol"]'])
     with pytest.raises(ConfigError, match="noise"):
         load_config(None, ['data.noise=["none", "loud"]'])
+
+
+def test_checkpoint_keeps_the_optimiser_state_in_one_named_file_beside_it(tmp_path, capsys):
+    from recon.train import load_checkpoint, save_checkpoint
+    from recon.unrolled import ModelConfig, UnrolledHQS
+
+    assert main(["train", str(_cfg(tmp_path, "c")), "--no-progress"]) == 0
+    out = tmp_path / "c"
+    assert sorted(p.name for p in out.glob("optimizer.*")) == ["optimizer.4.safetensors"]   # older removed
+    # the single-file format of earlier checkpoints still resumes to the same state
+    model = UnrolledHQS(ModelConfig(iterations=2, features=8))
+    opt = torch.optim.Adam(model.parameters())
+    state = load_checkpoint(out / "checkpoint.safetensors", model, opt)
+    from safetensors.torch import save_file
+    tensors = {**load_file(str(out / "checkpoint.safetensors")), **load_file(str(out / "optimizer.4.safetensors"))}
+    old = tmp_path / "old" / "checkpoint.safetensors"
+    old.parent.mkdir()
+    from safetensors import safe_open
+    with safe_open(str(out / "checkpoint.safetensors"), "pt") as f:
+        meta = {k: v for k, v in f.metadata().items() if k != "optimizer_file"}
+    save_file(tensors, str(old), metadata=meta)
+    model2 = UnrolledHQS(ModelConfig(iterations=2, features=8))
+    opt2 = torch.optim.Adam(model2.parameters())
+    assert load_checkpoint(old, model2, opt2) == state
+    for a, b in zip(opt.state_dict()["state"].values(), opt2.state_dict()["state"].values()):
+        assert all(torch.equal(a[k], b[k]) for k in a)
+    save_checkpoint(old, model2, opt2, state)                  # re-saved in the two-file form
+    assert (old.parent / "optimizer.4.safetensors").is_file()
+    (out / "optimizer.4.safetensors").unlink()
+    assert main(["train", str(_cfg(tmp_path, "c", steps=6)), "--resume", "--no-progress"]) != 0
+    assert "optimizer.4.safetensors is missing" in capsys.readouterr().err
