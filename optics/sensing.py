@@ -116,8 +116,10 @@ class SensingOperator:
         if self._gram is None:
             B, N, C, H, W = self.psi.shape
             q = self.psi.reshape(B, N, C, H * W)
-            if not (torch.is_grad_enabled() and self.psi.requires_grad) and self.colour_compact() is not None:
-                q = self._compact[0]          # same products without the structural zeros
+            # inference: the same products without the structural zeros (training skips the
+            # compaction, which its dense data step would not use)
+            if not torch.is_grad_enabled() and self.colour_compact() is not None:
+                q = self._compact[0]
             self._gram = _pairwise_dots(q, self.block).reshape(B, N, N, H, W)
         return self._gram
 

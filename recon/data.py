@@ -52,9 +52,7 @@ def load_training_grid(path: Path, views: tuple[int, int], angular_windows: bool
     """
     if angular_windows:
         R, C = view_grid(path)
-        inner = (max(views[0], R - 2), max(views[1], C - 2))
-        if inner[0] <= R and inner[1] <= C:
-            return load(path, inner)[0]
+        return load(path, (max(views[0], R - 2), max(views[1], C - 2)))[0]
     return load(path, views)[0]
 
 
