@@ -348,7 +348,8 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, init: s
     if rank == 0 and not log_path.exists():
         with log_path.open("w") as f:
             f.write("step,hours,loss,lr,val_psnr\n")
-        (out / "config.json").write_text(json.dumps(cfg.to_json(), indent=2))
+    if rank == 0:
+        _record_config(out, cfg, state["step"])
 
     bar = None
     if progress and rank == 0:
@@ -412,6 +413,19 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, init: s
         dist.barrier()
         dist.destroy_process_group()
     return out
+
+
+def _record_config(out: Path, cfg: TrainConfig, step: int) -> None:
+    """Write ``OUT/config.json``. A run resumed with another config keeps the one it ran under
+    so far as ``config.until-<step>.json``, so that every step's recipe stays on record."""
+    path = out / "config.json"
+    now = json.dumps(cfg.to_json(), indent=2)
+    if path.exists():
+        before = path.read_text()
+        if json.loads(before) == json.loads(now):
+            return
+        (out / f"config.until-{step}.json").write_text(before)
+    path.write_text(now)
 
 
 def _truncate_log(log_path: Path, step: int) -> None:

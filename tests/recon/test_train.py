@@ -61,6 +61,19 @@ def test_resume_continues_exactly(tmp_path):
     assert (tmp_path / "b" / "curves.png").stat().st_size > 1000
 
 
+def test_resume_with_another_config_keeps_the_earlier_one_on_record(tmp_path):
+    import json
+    assert main(["train", str(_cfg(tmp_path, "r")), "--steps", "2", "--no-progress"]) == 0
+    assert main(["train", str(_cfg(tmp_path, "r")), "--steps", "2", "--resume", "--no-progress"]) == 0
+    assert not list((tmp_path / "r").glob("config.until-*.json"))   # same config: nothing to keep
+    assert main(["train", str(_cfg(tmp_path, "r")), "--set", "data.noise=\"low\"", "--resume",
+                 "--no-progress"]) == 0
+    before = json.loads((tmp_path / "r" / "config.until-2.json").read_text())
+    now = json.loads((tmp_path / "r" / "config.json").read_text())
+    assert (before["data"]["noise"], before["run"]["steps"]) == ("none", 2)
+    assert (now["data"]["noise"], now["run"]["steps"]) == ("low", 4)
+
+
 def test_refuses_to_overwrite_and_reports_bad_config(tmp_path, capsys):
     cfg = _cfg(tmp_path, "c", steps=1)
     assert main(["train", str(cfg), "--no-progress"]) == 0
