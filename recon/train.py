@@ -340,6 +340,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, init: s
         sampler.set_state(rngs["sampler"])
         gen.set_state(_unb64(rngs["gen"]))
         torch.set_rng_state(_unb64(rngs["torch"]))
+    model.project_()   # weights from before projection (checkpoints, --init) may hold μ beyond the clamp
     ddp = model
     if world > 1:
         ddp = torch.nn.parallel.DistributedDataParallel(model)
@@ -374,6 +375,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, init: s
             loss.backward()
             torch.nn.utils.clip_grad_value_(model.parameters(), cfg.optim.grad_clip)
             opt.step()
+            model.project_()
             state["step"] = step + 1
             now = time.time()
             state["hours"] += (now - t_last) / 3600

@@ -76,6 +76,16 @@ class UnrolledHQS(nn.Module):
     def mus(self) -> torch.Tensor:
         return self.mu.clamp(MU_MIN, MU_MAX)
 
+    @torch.no_grad()
+    def project_(self) -> None:
+        """Keep the μ parameters inside [MU_MIN, MU_MAX] (call after each optimiser step).
+
+        The forward pass clamps μ, and a clamp passes no gradient to a value beyond it: a μ that
+        an update pushed below 1e-2 would never move again, however the data changed (noisy
+        fine-tunes did exactly this). Held at the bound, its gradient flows again.
+        """
+        self.mu.clamp_(MU_MIN, MU_MAX)
+
     @property
     def receptive_radius(self) -> int:
         """Context (pixels per side) the whole network uses: the data steps are per pixel.

@@ -74,6 +74,19 @@ def test_resume_with_another_config_keeps_the_earlier_one_on_record(tmp_path):
     assert (now["data"]["noise"], now["run"]["steps"]) == ("low", 4)
 
 
+def test_training_keeps_mu_inside_its_clamp(tmp_path):
+    from recon.models import load_model, save_model
+    from recon.unrolled import ModelConfig, UnrolledHQS
+    init = UnrolledHQS(ModelConfig(iterations=2, features=8))
+    with torch.no_grad():
+        init.mu.copy_(torch.tensor([1e-4, 1e4]))     # as a warm start from an unprojected run
+    save_model(tmp_path / "init", init)
+    assert main(["train", str(_cfg(tmp_path, "m", steps=2)), "--init", str(tmp_path / "init.safetensors"),
+                 "--no-progress"]) == 0
+    mu = load_model(tmp_path / "m" / "model.safetensors").mu.detach()
+    assert bool(((mu >= 1e-2) & (mu <= 1e2)).all()), mu
+
+
 def test_refuses_to_overwrite_and_reports_bad_config(tmp_path, capsys):
     cfg = _cfg(tmp_path, "c", steps=1)
     assert main(["train", str(cfg), "--no-progress"]) == 0

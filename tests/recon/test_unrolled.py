@@ -53,6 +53,25 @@ def test_mu_is_clamped_to_the_documented_range():
     assert torch.allclose(m.mus(), torch.tensor([1e-2, 0.5, 1e2]))
 
 
+def test_a_projected_mu_at_the_clamp_still_learns():
+    # below the clamp a μ gets no gradient at all; projected onto it, it gets one again
+    m = UnrolledHQS(ModelConfig(iterations=3, features=4))
+    g = torch.Generator().manual_seed(0)
+    psi = psi_to_channels(modulation.independent(1, (5, 5), cfa.bayer((8, 8)), g))[None]
+    shots = torch.rand(1, 1, 8, 8, generator=g)
+    with torch.no_grad():
+        m.mu.copy_(torch.tensor([1e-3, 0.5, 1e3]))
+    m(shots, psi).square().sum().backward()
+    assert m.mu.grad[0] == 0 and m.mu.grad[2] == 0
+    before = m(shots, psi).detach()
+    m.project_()
+    assert torch.equal(m.mu.detach(), torch.tensor([1e-2, 0.5, 1e2]))
+    assert torch.equal(m(shots, psi).detach(), before)            # the function is unchanged
+    m.mu.grad = None
+    m(shots, psi).square().sum().backward()
+    assert m.mu.grad[0] != 0 and m.mu.grad[2] != 0
+
+
 def test_paper_size_and_flops():
     m = UnrolledHQS(ModelConfig())     # K = 12, F = 128: the paper's 5.6·10⁶ parameters
     assert abs(sum(p.numel() for p in m.parameters()) - 5.6e6) < 0.05e6
