@@ -1,0 +1,61 @@
+"""Seconds per training step of each config on this machine, so that runs trained side by side
+(whose logged hours include the other jobs' share of the cores) compare per hour of one core.
+
+    .venv/bin/python benchmarks/train_step.py configs/cf-hqs-n1.toml configs/sweep/*.toml [--steps 5]
+
+Each step is the whole of a training step as `lfcam train` runs it: patches (real and dead
+leaves), fresh ψ, the shots, forward, L1 loss, backward, clipping, Adam. Run it with nothing else
+busy (pause trainers with kill -STOP / -CONT); it prints the median of --steps after 2 warm-ups.
+"""
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from recon.data import PatchSampler, simulate_batch
+from recon.train import load_config
+from recon.unrolled import UnrolledHQS
+
+
+def step_seconds(path: str, steps: int) -> tuple[float, float]:
+    cfg = load_config(path)
+    model = UnrolledHQS(cfg.model)
+    opt = torch.optim.Adam(model.parameters(), lr=cfg.optim.lr, betas=cfg.optim.betas, eps=cfg.optim.eps)
+    sampler = PatchSampler(cfg.data, seed=0)
+    gen = torch.Generator().manual_seed(1)
+    times = []
+    for i in range(steps + 2):
+        t = time.perf_counter()
+        lf = torch.from_numpy(np.stack([sampler.patch() for _ in range(cfg.data.batch)]))
+        b = simulate_batch(lf, cfg.data.n_shots[i % len(cfg.data.n_shots)], cfg.data.ccm, cfg.data.cfa,
+                           cfg.data.noise, gen)
+        loss = F.l1_loss(model(b["shots"], b["psi"]), b["lf"])
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_value_(model.parameters(), cfg.optim.grad_clip)
+        opt.step()
+        times.append(time.perf_counter() - t)
+    return float(np.median(times[2:])), model.flops_per_pixel() * 376 * 541 / 1e9
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("configs", nargs="+")
+    ap.add_argument("--steps", type=int, default=5)
+    ap.add_argument("--threads", type=int, default=1)
+    a = ap.parse_args()
+    torch.set_num_threads(a.threads)
+    print(f"{'config':<34s} {'K':>3s} {'F':>4s} {'prior':<12s} {'GFLOP/LF':>9s} {'s/step':>7s} {'h/1000':>7s}")
+    for path in a.configs:
+        cfg = load_config(path)
+        s, gflop = step_seconds(path, a.steps)
+        print(f"{path:<34s} {cfg.model.iterations:>3d} {cfg.model.features:>4d} {cfg.model.prior:<12s} "
+              f"{gflop:9.0f} {s:7.2f} {s * 1000 / 3600:7.2f}", flush=True)
+
+
+if __name__ == "__main__":
+    main()
