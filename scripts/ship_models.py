@@ -25,11 +25,11 @@ SHIPS = [  # shipped name, run, N it is validated at
     ("cf-hqs-n1", "cf-hqs-n1", 1),
     # the defaults for N = 2, 3 must hold up on the camera's ψ with noise: re-ship them from the
     # robust run only once benchmarks/robustness.py shows it at least as good as the shipped ones there
-    ("cf-hqs-n2", "cf-hqs-n23-robust", 2),
-    ("cf-hqs-n3", "cf-hqs-n23-robust", 3),
+    ("cf-hqs-n2", "cf-hqs-n23-robust2-anneal", 2),
+    ("cf-hqs-n3", "cf-hqs-n23-robust2-anneal", 3),
     # best on the noiseless independent-ψ protocol, but not for noisy interpolated ψ (docs/training.md)
-    ("cf-hqs-n2-noiseless", "cf-hqs-n23", 2),
-    ("cf-hqs-n3-noiseless", "cf-hqs-n23", 3),
+    ("cf-hqs-n2-noiseless", "cf-hqs-n23-anneal", 2),
+    ("cf-hqs-n3-noiseless", "cf-hqs-n23-anneal", 3),
     ("ss-hqs-n1", "ss-hqs-n1", 1),
 ]
 
@@ -40,13 +40,26 @@ LINEAGE = {
     "cf-hqs-n23-robust": ("cf-hqs-n1 to step 1600 (0.58 h), then cf-hqs-n23 (noiseless, independent ψ) "
                           "to step 4723, then this run's CCM / noise mix; steps and hours count from the "
                           "cf-hqs-n23 start"),
+    "cf-hqs-n23-robust2": ("cf-hqs-n1 to step 1600 (0.58 h), then cf-hqs-n23 (noiseless, independent ψ) "
+                           "to step 4723, then cf-hqs-n23-robust's CCM / noise mix to step 8024, then "
+                           "this run's heavier mix (interpolated + noisy on 1/6 of the samples) with μ "
+                           "projected onto its clamp from step 8470; steps and hours count from the "
+                           "cf-hqs-n23 start"),
+    "cf-hqs-n23-robust2-anneal": ("cf-hqs-n1 to step 1600 (0.58 h), then cf-hqs-n23 (noiseless, independent ψ) "
+                                  "to step 4723, then cf-hqs-n23-robust's CCM / noise mix to step 8024, then "
+                                  "cf-hqs-n23-robust2's heavier mix (interpolated + noisy on 1/6 of the samples, "
+                                  "μ projected onto its clamp from step 8470) to step 10880, then lr 1e-4; steps "
+                                  "and hours count from the cf-hqs-n23 start"),
+    "cf-hqs-n23-anneal": ("cf-hqs-n1 to step 1600 (0.58 h), then cf-hqs-n23 (noiseless, independent ψ, "
+                          "lr 1e-3) to step 7032, then lr 1e-4; steps and hours count from the cf-hqs-n23 "
+                          "start"),
 }
 
 
 # card rows for models with a known limit
 WARNINGS = {
     n: ("| limits | trained noiseless on independent ψ only: with interpolated-model ψ and sensor noise it "
-        "collapses (14.5 dB against 25.8 for cf-hqs-n3 on a Begonia crop, docs/training.md); use it for "
+        "collapses (13.7 dB against 28.1 for cf-hqs-n3 on a 128×128 Begonia crop at N = 3, docs/training.md); use it for "
         "simulations and low-noise captures, cf-hqs-nN otherwise |\n")
     for n in ("cf-hqs-n2-noiseless", "cf-hqs-n3-noiseless")
 }
@@ -80,6 +93,8 @@ def main():
         params = sum(p.numel() for p in model.parameters())
         gflop = model.flops_per_pixel() * 376 * 541 / 1e9
         vals = [r for r in csv.DictReader((src / "log.csv").open()) if r["val_psnr"]]
+        optim = json.loads((src / "config.json").read_text())["optim"]
+        lr = f"lr {optim['lr']:g}" + "".join(f", × {optim['decay']:g} from step {k}" for k in optim["decay_at"])
         curve = "\n".join(f"| {r['step']} | {float(r['hours']):.2f} | {float(r['val_psnr']):.2f} |" for r in vals)
         (Path("docs/models") / f"{name}.md").write_text(f"""# Model card: {name}
 
@@ -93,7 +108,7 @@ def main():
 | steps | {card.get('steps')} (batch 8, 48×48 patches){'; ' + LINEAGE[run] if run in LINEAGE else ''} |
 | wall time | {card.get('hours'):.2f} h of training |
 | hardware | one CPU thread ({platform.processor() or platform.machine()}), sharing a 2-core machine |
-| recipe | configs/{run}.toml (L1, Adam β = (0.9, 0.98), ε = 1e-5, gradient values clipped to ±1, lr 1e-3) |
+| recipe | configs/{run}.toml (L1, Adam β = (0.9, 0.98), ε = 1e-5, gradient values clipped to ±1, {lr}) |
 {WARNINGS.get(name, '')}| **validation PSNR** | **{val:.2f} dB** on Begonia (whole 5×5 light field, no crop, noiseless, independent ψ seed 0, N = {n}) |
 
 Measured by `scripts/ship_models.py` ({val_s:.0f} s); rerun with `lfcam train configs/{run}.toml --resume`
