@@ -14,14 +14,14 @@ import time
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 
-from recon.data import PatchSampler, simulate_batch
-from recon.train import load_config
+from recon.data import PatchSampler
+from recon.train import load_config, train_step
 from recon.unrolled import UnrolledHQS
 
 
 def step_seconds(path: str, steps: int) -> tuple[float, float]:
+    """Median seconds of ``recon.train.train_step`` for the config at ``path``, and its GFLOP/LF."""
     cfg = load_config(path)
     model = UnrolledHQS(cfg.model)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.optim.lr, betas=cfg.optim.betas, eps=cfg.optim.eps)
@@ -30,16 +30,9 @@ def step_seconds(path: str, steps: int) -> tuple[float, float]:
     times = []
     for i in range(steps + 2):
         t = time.perf_counter()
-        lf = torch.from_numpy(np.stack([sampler.patch() for _ in range(cfg.data.batch)]))
-        b = simulate_batch(lf, cfg.data.n_shots[i % len(cfg.data.n_shots)], cfg.data.ccm, cfg.data.cfa,
-                           cfg.data.noise, gen)
-        loss = F.l1_loss(model(b["shots"], b["psi"]), b["lf"])
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        torch.nn.utils.clip_grad_value_(model.parameters(), cfg.optim.grad_clip)
-        opt.step()
+        train_step(model, model, opt, sampler, gen, cfg, cfg.data.n_shots[i % len(cfg.data.n_shots)], "cpu")
         times.append(time.perf_counter() - t)
-    return float(np.median(times[2:])), model.flops_per_pixel() * 376 * 541 / 1e9
+    return float(np.median(times[2:])), model.gflop_per_lightfield()
 
 
 def main() -> None:

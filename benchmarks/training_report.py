@@ -21,16 +21,17 @@ def load_run(d: Path):
     meta = d / "model.json"
     if not log.is_file() or not meta.is_file():
         return None
-    cfg = ModelConfig.from_json(json.loads(meta.read_text())["config"])
+    model_json = json.loads(meta.read_text())
+    cfg = ModelConfig.from_json(model_json["config"])
     model = UnrolledHQS(cfg)
     vals = [(int(r["step"]), float(r["hours"]), float(r["val_psnr"])) for r in csv.DictReader(log.open())
             if r["val_psnr"]]
     run_cfg = json.loads((d / "config.json").read_text()) if (d / "config.json").is_file() else {}
     # runs without a config record were validated at their largest training N
-    card_n = json.loads(meta.read_text())["card"].get("n_shots") or [1]
+    card_n = model_json["card"].get("n_shots") or [1]
     val_shots = run_cfg.get("run", {}).get("val_shots", max(card_n))
     return {"run": d.name, "config": cfg, "params": sum(p.numel() for p in model.parameters()),
-            "gflop": model.flops_per_pixel() * 376 * 541 / 1e9, "vals": vals, "val_shots": val_shots}
+            "gflop": model.gflop_per_lightfield(), "vals": vals, "val_shots": val_shots}
 
 
 def main():

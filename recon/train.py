@@ -249,6 +249,24 @@ class Validator:
 # training loop
 # ---------------------------------------------------------------------------------------------
 
+def train_step(net: torch.nn.Module, model: UnrolledHQS, opt: torch.optim.Optimizer, sampler: PatchSampler,
+               gen: torch.Generator, cfg: TrainConfig, n_shots: int, device: str) -> torch.Tensor:
+    """One optimisation step on a fresh batch at ``n_shots`` shots; returns the L1 loss.
+
+    ``net`` is what the forward pass runs (``model`` itself, or its DDP wrapper); clipping and
+    the μ projection act on ``model``'s parameters."""
+    lf = torch.from_numpy(np.stack([sampler.patch() for _ in range(cfg.data.batch)]))
+    b = simulate_batch(lf, n_shots, cfg.data.ccm, cfg.data.cfa, cfg.data.noise, gen)
+    pred = net(b["shots"].to(device), b["psi"].to(device))
+    loss = F.l1_loss(pred, b["lf"].to(device))
+    opt.zero_grad(set_to_none=True)
+    loss.backward()
+    torch.nn.utils.clip_grad_value_(model.parameters(), cfg.optim.grad_clip)
+    opt.step()
+    model.project_()
+    return loss
+
+
 def _lr_at(cfg: OptimConfig, step: int) -> float:
     return cfg.lr * cfg.decay ** sum(step >= s for s in cfg.decay_at)
 
@@ -367,15 +385,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, init: s
             for g_ in opt.param_groups:
                 g_["lr"] = lr
             n = shots_choices[int(torch.randint(len(shots_choices), (1,), generator=gen))]
-            lf = torch.from_numpy(np.stack([sampler.patch() for _ in range(cfg.data.batch)]))
-            b = simulate_batch(lf, n, cfg.data.ccm, cfg.data.cfa, cfg.data.noise, gen)
-            pred = ddp(b["shots"].to(device), b["psi"].to(device))
-            loss = F.l1_loss(pred, b["lf"].to(device))
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            torch.nn.utils.clip_grad_value_(model.parameters(), cfg.optim.grad_clip)
-            opt.step()
-            model.project_()
+            loss = train_step(ddp, model, opt, sampler, gen, cfg, n, device)
             state["step"] = step + 1
             now = time.time()
             state["hours"] += (now - t_last) / 3600

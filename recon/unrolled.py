@@ -129,3 +129,8 @@ class UnrolledHQS(nn.Module):
             for h in handles:
                 h.remove()
         return float(count[0] * self.config.iterations / (size * size))
+
+    def gflop_per_lightfield(self, shape: tuple[int, int] = (376, 541)) -> float:
+        """GFLOP of the convolutions for one light field of ``shape`` (H, W) pixels; the default
+        is the paper's Lytro size, the unit the issues and benchmarks compare models in."""
+        return self.flops_per_pixel() * shape[0] * shape[1] / 1e9

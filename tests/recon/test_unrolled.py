@@ -75,7 +75,7 @@ def test_a_projected_mu_at_the_clamp_still_learns():
 def test_paper_size_and_flops():
     m = UnrolledHQS(ModelConfig())     # K = 12, F = 128: the paper's 5.6·10⁶ parameters
     assert abs(sum(p.numel() for p in m.parameters()) - 5.6e6) < 0.05e6
-    gflop = m.flops_per_pixel() * 376 * 541 / 1e9
+    gflop = m.gflop_per_lightfield()
     assert 2200 < gflop < 2400           # ≈ 2.3 TFLOP per 376×541 light field
 
 
