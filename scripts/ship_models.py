@@ -34,26 +34,39 @@ SHIPS = [  # shipped name, run, N it is validated at
 ]
 
 
-# how a run started, where it did not start from scratch (shown in the card's "steps" row)
-LINEAGE = {
-    "cf-hqs-n23": "warm-started (`--init`) from cf-hqs-n1 at step 1600 (0.58 h)",
-    "cf-hqs-n23-robust": ("cf-hqs-n1 to step 1600 (0.58 h), then cf-hqs-n23 (noiseless, independent ψ) "
-                          "to step 4723, then this run's CCM / noise mix; steps and hours count from the "
-                          "cf-hqs-n23 start"),
-    "cf-hqs-n23-robust2": ("cf-hqs-n1 to step 1600 (0.58 h), then cf-hqs-n23 (noiseless, independent ψ) "
-                           "to step 4723, then cf-hqs-n23-robust's CCM / noise mix to step 8024, then "
-                           "this run's heavier mix (interpolated + noisy on 1/6 of the samples) with μ "
-                           "projected onto its clamp from step 8470; steps and hours count from the "
-                           "cf-hqs-n23 start"),
-    "cf-hqs-n23-robust2-anneal": ("cf-hqs-n1 to step 1600 (0.58 h), then cf-hqs-n23 (noiseless, independent ψ) "
-                                  "to step 4723, then cf-hqs-n23-robust's CCM / noise mix to step 8024, then "
-                                  "cf-hqs-n23-robust2's heavier mix (interpolated + noisy on 1/6 of the samples, "
-                                  "μ projected onto its clamp from step 8470) to step 10880, then lr 1e-4; steps "
-                                  "and hours count from the cf-hqs-n23 start"),
-    "cf-hqs-n23-anneal": ("cf-hqs-n1 to step 1600 (0.58 h), then cf-hqs-n23 (noiseless, independent ψ, "
-                          "lr 1e-3) to step 7032, then lr 1e-4; steps and hours count from the cf-hqs-n23 "
-                          "start"),
+# How runs that did not start from scratch came to be (the card's "steps" row). cf-hqs-n23 was
+# warm-started from cf-hqs-n1; every other run here is a fork: (parent run, step of the fork).
+WARM_START = "cf-hqs-n1", "step 1600 (0.58 h)"
+FORKS = {
+    "cf-hqs-n23-robust": ("cf-hqs-n23", 4723),
+    "cf-hqs-n23-robust2": ("cf-hqs-n23-robust", 8024),
+    "cf-hqs-n23-robust2-anneal": ("cf-hqs-n23-robust2", 10880),
+    "cf-hqs-n23-anneal": ("cf-hqs-n23", 7032),
 }
+# what each run trained on / with, as it reads in a lineage
+RECIPES = {
+    "cf-hqs-n23": "cf-hqs-n23 (noiseless, independent ψ, lr 1e-3)",
+    "cf-hqs-n23-robust": "cf-hqs-n23-robust's CCM / noise mix",
+    "cf-hqs-n23-robust2": ("cf-hqs-n23-robust2's heavier mix (interpolated + noisy on 1/6 of the samples, "
+                           "μ projected onto its clamp from step 8470)"),
+    "cf-hqs-n23-robust2-anneal": "lr 1e-4",
+    "cf-hqs-n23-anneal": "lr 1e-4",
+}
+
+
+def lineage(run: str) -> str | None:
+    """``"cf-hqs-n1 to step 1600 (0.58 h), then <recipe> to step <fork>, …, then <run's recipe>"``."""
+    if run == "cf-hqs-n23":
+        return "warm-started (`--init`) from {} at {}".format(*WARM_START)
+    if run not in FORKS:
+        return None
+    chain = [run]
+    while chain[-1] in FORKS:
+        chain.append(FORKS[chain[-1]][0])
+    chain.reverse()                                   # cf-hqs-n23, …, run
+    legs = [f"{RECIPES[a]} to step {FORKS[b][1]}" for a, b in zip(chain, chain[1:])]
+    return (", then ".join(["{} to {}".format(*WARM_START), *legs, RECIPES[run]])
+            + "; steps and hours count from the cf-hqs-n23 start")
 
 
 # card rows for models with a known limit
@@ -91,7 +104,7 @@ def main():
         (WEIGHTS_DIR / f"{name}.json").write_text(json.dumps(meta, indent=2))
         cfg = model.config
         params = sum(p.numel() for p in model.parameters())
-        gflop = model.flops_per_pixel() * 376 * 541 / 1e9
+        gflop = model.gflop_per_lightfield()
         vals = [r for r in csv.DictReader((src / "log.csv").open()) if r["val_psnr"]]
         optim = json.loads((src / "config.json").read_text())["optim"]
         lr = f"lr {optim['lr']:g}" + "".join(f", × {optim['decay']:g} from step {k}" for k in optim["decay_at"])
@@ -105,7 +118,7 @@ def main():
 | inference cost | {gflop:.0f} GFLOP per 376×541 light field (convolutions) |
 | trained for | N = {card.get('n_shots')} shot(s), `{card.get('ccm')}` ψ, CFA {card.get('cfa')}, noise {card.get('noise')} |
 | data | {', '.join(card.get('train', []))} (5 real light fields, central 5×5 views) + dead leaves, share {card.get('synthetic_share')} |
-| steps | {card.get('steps')} (batch 8, 48×48 patches){'; ' + LINEAGE[run] if run in LINEAGE else ''} |
+| steps | {card.get('steps')} (batch 8, 48×48 patches){'; ' + lineage(run) if lineage(run) else ''} |
 | wall time | {card.get('hours'):.2f} h of training |
 | hardware | one CPU thread ({platform.processor() or platform.machine()}), sharing a 2-core machine |
 | recipe | configs/{run}.toml (L1, Adam β = (0.9, 0.98), ε = 1e-5, gradient values clipped to ±1, {lr}) |
