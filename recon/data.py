@@ -9,6 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import cv2
 import numpy as np
 import torch
 
@@ -41,6 +42,9 @@ class DataConfig:
     # draw each real patch from a random U×V window of the grid without its outer ring
     # (e.g. 4 windows of an 8×8 Lytro grid, 9 of a 9×9) instead of the central views only
     angular_windows: bool = False
+    # refocus real patches: add a disparity drawn from U(-shear_max, shear_max) px per view step
+    # (a shear of the light field, as if the main lens focused elsewhere); 0 leaves them as captured
+    shear_max: float = 0.0
 
 
 def load_training_grid(path: Path, views: tuple[int, int], angular_windows: bool) -> np.ndarray:
@@ -54,6 +58,46 @@ def load_training_grid(path: Path, views: tuple[int, int], angular_windows: bool
         R, C = view_grid(path)
         return load(path, (max(views[0], R - 2), max(views[1], C - 2)))[0]
     return load(path, views)[0]
+
+
+_LANCZOS_REACH = 4   # pixels on each side that OpenCV's 8×8 Lanczos kernel reads
+
+
+def shear_margin(shear_max: float, views: tuple[int, int]) -> int:
+    """Pixels a patch needs on each side so that a shear up to ``shear_max`` stays inside it."""
+    if shear_max <= 0:
+        return 0
+    return int(np.ceil(shear_max * max(views[0] // 2, views[1] // 2))) + 1 + _LANCZOS_REACH
+
+
+def shear(lf: np.ndarray, d: float, margin: int) -> np.ndarray:
+    """Refocus: view (u, v) resampled at ``x + d·(v − v_c), y + d·(u − u_c)``, then the margin cut.
+
+    ``lf [U, V, p + 2m, p + 2m, 3]`` → ``[U, V, p, p, 3]``; ``d`` in pixels per view step, so a
+    scene point's disparity between neighbouring views changes by ``d``. Integer offsets are exact
+    crops; fractional ones are Lanczos-4 resampled (OpenCV), which barely blurs the detail.
+    """
+    U, V, Hm, Wm = lf.shape[:4]
+    p_h, p_w = Hm - 2 * margin, Wm - 2 * margin
+    out = np.empty((U, V, p_h, p_w, lf.shape[4]), np.float32)
+    for u in range(U):
+        for v in range(V):
+            sy, sx = d * (u - U // 2), d * (v - V // 2)
+            iy, ix = int(np.floor(sy)), int(np.floor(sx))
+            fy, fx = sy - iy, sx - ix
+            y0, x0 = margin + iy, margin + ix
+            if fy == 0 and fx == 0:
+                out[u, v] = lf[u, v, y0:y0 + p_h, x0:x0 + p_w]
+                continue
+            # shift by the fraction inside a crop wide enough for the kernel, then cut the patch out
+            r = _LANCZOS_REACH
+            crop = np.ascontiguousarray(lf[u, v, y0 - r:y0 + p_h + r, x0 - r:x0 + p_w + r], np.float32)
+            warp = np.float32([[1, 0, fx], [0, 1, fy]])
+            moved = cv2.warpAffine(crop, warp, (crop.shape[1], crop.shape[0]),
+                                   flags=cv2.INTER_LANCZOS4 | cv2.WARP_INVERSE_MAP,
+                                   borderMode=cv2.BORDER_REFLECT)
+            out[u, v] = np.clip(moved[r:r + p_h, r:r + p_w], 0, 1)
+    return out
 
 
 def find_light_fields(paths: list[str]) -> list[Path]:
@@ -118,9 +162,14 @@ class PatchSampler:
             if (R, C) != (U, V):
                 r, c = self.rng.integers(R - U + 1), self.rng.integers(C - V + 1)
                 src = src[r:r + U, c:c + V]
-            y = self.rng.integers(H - p + 1)
-            x = self.rng.integers(W - p + 1)
-            lf = src[:, :, y:y + p, x:x + p]
+            m = shear_margin(self.cfg.shear_max, (U, V))
+            y = m + self.rng.integers(H - p - 2 * m + 1)
+            x = m + self.rng.integers(W - p - 2 * m + 1)
+            if m:
+                d = float(self.rng.uniform(-self.cfg.shear_max, self.cfg.shear_max))
+                lf = shear(src[:, :, y - m:y + p + m, x - m:x + p + m], d, m)
+            else:
+                lf = src[:, :, y:y + p, x:x + p]
         return augment(lf, self.rng, self.cfg.gamma_range)
 
     def state(self) -> dict:

@@ -152,6 +152,7 @@ def validate(cfg: TrainConfig) -> None:
         (d.synthetic_textures in ("none", "natural"),
          f"data.synthetic_textures must be 'none' or 'natural', not {d.synthetic_textures!r}"),
         (d.patch >= 8 and d.batch >= 1, "data.patch must be >= 8 and data.batch >= 1"),
+        (0.0 <= d.shear_max <= 4.0, "data.shear_max must be in [0, 4] pixels per view step"),
         (cfg.run.steps >= 1, "run.steps must be >= 1"),
     ]
     for ok, msg in checks:
@@ -467,7 +468,7 @@ def _checkpoint(cfg, out, model, opt, state, sampler, gen, rank, world):
     save_checkpoint(out / "checkpoint.safetensors", model, opt, state)
     card = {"steps": state["step"], "hours": round(state["hours"], 4), "train": cfg.data.train,
             "synthetic_share": cfg.data.synthetic_share, "synthetic_textures": cfg.data.synthetic_textures,
-            "angular_windows": cfg.data.angular_windows, "n_shots": cfg.data.n_shots, "ccm": cfg.data.ccm,
+            "angular_windows": cfg.data.angular_windows, "shear_max": cfg.data.shear_max, "n_shots": cfg.data.n_shots, "ccm": cfg.data.ccm,
             "cfa": cfg.data.cfa, "noise": cfg.data.noise}
     save_model(out / "model", model, card)
     plot_curves(out / "log.csv", out / "curves.png")

@@ -70,3 +70,56 @@ def test_simulate_batch_draws_ccm_and_noise_per_sample():
     assert 0 < int(noisy.sum()) < 16
     with pytest.raises(ValueError):
         simulate_batch(lf[:2], 1, ["independent", "nope"], "RGGB", "none", torch.Generator().manual_seed(1))
+
+
+def _textured_grid(tmp_path, R=5, C=5, H=60, W=64, seed=0):
+    """A light field of smooth random texture with a known disparity of 0 (every view the same)."""
+    import cv2
+    rng = np.random.default_rng(seed)
+    view = cv2.GaussianBlur(rng.random((H, W, 3)).astype(np.float32), (0, 0), 1.5)
+    lf = np.broadcast_to(view, (R, C, H, W, 3)).copy()
+    path = tmp_path / "textured.npz"
+    save_npz(path, lf)
+    return lf, path
+
+
+def test_shear_by_a_whole_pixel_is_an_exact_crop_per_view():
+    from recon.data import shear
+    rng = np.random.default_rng(0)
+    lf = rng.random((5, 5, 30, 30, 3)).astype(np.float32)
+    m = 6
+    out = shear(lf, 1.0, m)
+    assert out.shape == (5, 5, 18, 18, 3)
+    for u, v in [(0, 0), (2, 2), (4, 1), (3, 4)]:
+        y0, x0 = m + (u - 2), m + (v - 2)
+        np.testing.assert_array_equal(out[u, v], lf[u, v, y0:y0 + 18, x0:x0 + 18])
+
+
+def test_a_fractional_shear_resamples_each_view_at_its_share_of_the_disparity():
+    """On a smooth analytic image, view (u, v) after a shear by d must equal the image sampled at
+    (y + d·(u − 2), x + d·(v − 2)); Lanczos resampling is accurate to well under 1 %."""
+    from recon.data import shear, shear_margin
+    f = lambda y, x: 0.5 + 0.2 * np.sin(2 * np.pi * x / 13 + 0.3) + 0.2 * np.cos(2 * np.pi * y / 17)
+    d, p = 0.35, 20
+    m = shear_margin(d, (5, 5))
+    yy, xx = np.mgrid[0:p + 2 * m, 0:p + 2 * m].astype(np.float64)
+    lf = np.broadcast_to(f(yy, xx)[..., None], (5, 5, p + 2 * m, p + 2 * m, 3)).astype(np.float32)
+    out = shear(lf, d, m)
+    assert out.shape == (5, 5, p, p, 3)
+    for u in range(5):
+        for v in range(5):
+            want = f(yy[m:-m, m:-m] + d * (u - 2), xx[m:-m, m:-m] + d * (v - 2))
+            assert np.abs(out[u, v, ..., 0] - want).max() < 5e-3, (u, v)
+    np.testing.assert_array_equal(out[2, 2], lf[2, 2, m:-m, m:-m])   # the centre is not resampled
+
+
+def test_sampler_shears_real_patches_only_when_asked(tmp_path):
+    lf, path = _textured_grid(tmp_path)
+    base = dict(train=[str(path)], synthetic_share=0.0, patch=16, gamma_range=(1.0, 1.0))
+
+    def view_spread(cfg):
+        s = PatchSampler(cfg, seed=3)
+        return max(float(np.abs(p[0, 0] - p[2, 2]).max()) for p in (s.patch() for _ in range(10)))
+
+    assert view_spread(DataConfig(**base)) == 0.0                    # all views equal, as stored
+    assert view_spread(DataConfig(**base, shear_max=1.0)) > 0.05      # refocused: views now differ
