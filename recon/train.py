@@ -7,7 +7,10 @@ so ``--resume`` continues exactly. Under ``torchrun`` it runs data-parallel (glo
 NCCL on GPU); rank 0 writes the files.
 
 Output folder: ``checkpoint.safetensors``, ``log.csv`` (step, hours, loss, lr, val_psnr),
-``curves.png``, and ``model.safetensors`` + ``model.json`` (the latest weights, ready to ship).
+``curves.png``, ``model.safetensors`` + ``model.json`` (the latest weights, ready to ship), and
+``best.safetensors`` + ``best.json`` (the weights of the highest validation PSNR so far, with that
+PSNR and its step in the card: at a constant learning rate the validation PSNR wanders by
+±0.15 dB from one validation to the next, and the latest weights are not always the best).
 """
 from __future__ import annotations
 
@@ -401,9 +404,13 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, init: s
             s = state["step"]
             val_due = bool(cfg.run.val) and (s % cfg.run.val_every == 0 or s == cfg.run.steps)
             if validator and val_due:
-                val = f"{validator(model, device):.3f}"
+                v = validator(model, device)
+                val = f"{v:.3f}"
                 if bar:
                     bar.write(f"step {s}: validation PSNR {val} dB on {validator.name}")
+                if v > _best_val(out):
+                    save_model(out / "best", model, dict(_card(cfg, state), val_psnr=round(v, 3),
+                                                         val_shots=cfg.run.val_shots, val=validator.name))
                 t_last = time.time()   # validation time is not training time
             if rank == 0 and (s % 10 == 0 or val):
                 with log_path.open("a") as f:
@@ -466,9 +473,23 @@ def _checkpoint(cfg, out, model, opt, state, sampler, gen, rank, world):
         return
     state = dict(state, rng=rngs)
     save_checkpoint(out / "checkpoint.safetensors", model, opt, state)
-    card = {"steps": state["step"], "hours": round(state["hours"], 4), "train": cfg.data.train,
-            "synthetic_share": cfg.data.synthetic_share, "synthetic_textures": cfg.data.synthetic_textures,
-            "angular_windows": cfg.data.angular_windows, "shear_max": cfg.data.shear_max, "n_shots": cfg.data.n_shots, "ccm": cfg.data.ccm,
-            "cfa": cfg.data.cfa, "noise": cfg.data.noise}
-    save_model(out / "model", model, card)
+    save_model(out / "model", model, _card(cfg, state))
     plot_curves(out / "log.csv", out / "curves.png")
+
+
+def _card(cfg: TrainConfig, state: dict) -> dict:
+    """What a model file says of its training: steps, hours and the data recipe."""
+    d = cfg.data
+    return {"steps": state["step"], "hours": round(state["hours"], 4), "train": d.train,
+            "synthetic_share": d.synthetic_share, "synthetic_textures": d.synthetic_textures,
+            "angular_windows": d.angular_windows, "shear_max": d.shear_max, "n_shots": d.n_shots,
+            "ccm": d.ccm, "cfa": d.cfa, "noise": d.noise}
+
+
+def _best_val(out: Path) -> float:
+    """The validation PSNR of ``OUT/best.safetensors`` (−inf when there is none yet). Read from its
+    card rather than the checkpoint, so a run killed between the two never replaces a better best."""
+    try:
+        return float(json.loads((out / "best.json").read_text())["card"]["val_psnr"])
+    except (OSError, KeyError, ValueError, TypeError):
+        return -math.inf

@@ -186,3 +186,31 @@ def test_checkpoint_keeps_the_optimiser_state_in_one_named_file_beside_it(tmp_pa
     (out / "optimizer.4.safetensors").unlink()
     assert main(["train", str(_cfg(tmp_path, "c", steps=6)), "--resume", "--no-progress"]) != 0
     assert "optimizer.4.safetensors is missing" in capsys.readouterr().err
+
+
+def test_best_weights_are_those_of_the_highest_validation(tmp_path):
+    import json
+
+    import numpy as np
+
+    from recon.models import load_model
+    from recon.train import Validator
+    assert main(["train", str(_cfg(tmp_path, "a", steps=8)), "--set", "run.val_every=1",
+                 "--no-progress"]) == 0
+    rows = [r.split(",") for r in (tmp_path / "a" / "log.csv").read_text().splitlines()[1:]]
+    vals = {int(r[0]): float(r[4]) for r in rows if r[4]}
+    assert sorted(vals) == list(range(1, 9))
+    card = json.loads((tmp_path / "a" / "best.json").read_text())["card"]
+    best_step = max(vals, key=vals.get)
+    assert card["steps"] == best_step and card["val_psnr"] == pytest.approx(vals[best_step], abs=1e-3)
+    # the file holds those weights: validating them again gives that PSNR, not the last one's
+    v = Validator("dead-leaves:5:24x24", 1, 0, (5, 5), "RGGB")
+    assert v(load_model(tmp_path / "a" / "best.safetensors"), "cpu") == pytest.approx(vals[best_step], abs=1e-3)
+    if best_step != 8:
+        assert not np.isclose(vals[8], vals[best_step], atol=1e-3)
+    # a resumed run keeps the best unless it beats it
+    (tmp_path / "a" / "best.json").write_text(json.dumps(dict(json.loads((tmp_path / "a" / "best.json").read_text()),
+                                                               card=dict(card, val_psnr=99.0))))
+    assert main(["train", str(_cfg(tmp_path, "a", steps=10)), "--set", "run.val_every=1", "--resume",
+                 "--no-progress"]) == 0
+    assert json.loads((tmp_path / "a" / "best.json").read_text())["card"]["steps"] == best_step
