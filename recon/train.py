@@ -442,10 +442,17 @@ def _record_config(out: Path, cfg: TrainConfig, step: int) -> None:
     now = json.dumps(cfg.to_json(), indent=2)
     if path.exists():
         before = path.read_text()
-        if json.loads(before) == json.loads(now):
-            return
-        (out / f"config.until-{step}.json").write_text(before)
+        if _with_defaults(json.loads(before)) != json.loads(now):
+            (out / f"config.until-{step}.json").write_text(before)
     path.write_text(now)
+
+
+def _with_defaults(recorded: dict) -> dict:
+    """A recorded config with the settings added to the code since then at their defaults, which
+    leave the recipe as it was: such a config is not a change of recipe."""
+    defaults = TrainConfig().to_json()
+    return {sec: {**defaults.get(sec, {}), **vals} if isinstance(vals, dict) else vals
+            for sec, vals in recorded.items()}
 
 
 def _truncate_log(log_path: Path, step: int) -> None:

@@ -2,7 +2,8 @@
 
     .venv/bin/python scripts/ship_models.py [--val ../shared/data/lightfields/val/Begonia]
 
-For each (shipped name, run folder, N): copies runs/RUN/model.{safetensors,json} to
+For each (shipped name, run folder, N, weights file): copies runs/RUN/FILE.{safetensors,json}
+(FILE is ``model``, the run's latest weights, or ``best``, those of its highest validation) to
 recon/weights/NAME.*, measures the validation PSNR on the whole light field (noiseless,
 independent ψ, seed 0, Bayer RGGB — the quality-bar protocol) and writes docs/models/NAME.md.
 """
@@ -21,7 +22,7 @@ import torch
 from recon.models import WEIGHTS_DIR, load_model
 from recon.train import Validator
 
-SHIPS = [  # shipped name, run, N it is validated at
+SHIPS = [  # shipped name, run, N it is validated at[, weights file of the run: "model" by default]
     ("cf-hqs-n1", "cf-hqs-n1", 1),
     # the defaults for N = 2, 3 must hold up on the camera's ψ with noise: re-ship them from the
     # robust run only once benchmarks/robustness.py shows it at least as good as the shipped ones there
@@ -86,27 +87,30 @@ def main():
     torch.set_num_threads(1)
     WEIGHTS_DIR.mkdir(exist_ok=True)
     Path("docs/models").mkdir(parents=True, exist_ok=True)
-    for name, run, n in SHIPS:
+    for name, run, n, *file in SHIPS:
         if a.only and name not in a.only:
             continue
         src = Path("runs") / run
-        if not (src / "model.safetensors").is_file():
-            print(f"{name}: no trained run in {src}, skipped")
+        weights = src / f"{(file or ['model'])[0]}.safetensors"
+        if not weights.is_file():
+            print(f"{name}: no {weights}, skipped")
             continue
-        model = load_model(src / "model.safetensors")
-        meta = json.loads((src / "model.json").read_text())
+        model = load_model(weights)
+        meta = json.loads(weights.with_suffix(".json").read_text())
         card = meta["card"]
         t = time.time()
         val = Validator(a.val, n, 0, tuple(model.config.views), card.get("cfa", "RGGB"))(model, "cpu")
         val_s = time.time() - t
-        shutil.copy(src / "model.safetensors", WEIGHTS_DIR / f"{name}.safetensors")
+        shutil.copy(weights, WEIGHTS_DIR / f"{name}.safetensors")
         meta["card"] = dict(card, shipped_as=name, validated_n_shots=n, val_psnr_begonia=round(val, 3))
         (WEIGHTS_DIR / f"{name}.json").write_text(json.dumps(meta, indent=2))
         cfg = model.config
         params = sum(p.numel() for p in model.parameters())
         gflop = model.gflop_per_lightfield()
-        vals = [r for r in csv.DictReader((src / "log.csv").open()) if r["val_psnr"]]
-        optim = json.loads((src / "config.json").read_text())["optim"]
+        vals = [r for r in csv.DictReader((src / "log.csv").open())   # the curve up to the shipped step
+                if r["val_psnr"] and int(r["step"]) <= card.get("steps", 1e12)]
+        run_cfg = json.loads((src / "config.json").read_text())
+        optim, data = run_cfg["optim"], run_cfg["data"]
         lr = f"lr {optim['lr']:g}" + "".join(f", × {optim['decay']:g} from step {k}" for k in optim["decay_at"])
         curve = "\n".join(f"| {r['step']} | {float(r['hours']):.2f} | {float(r['val_psnr']):.2f} |" for r in vals)
         (Path("docs/models") / f"{name}.md").write_text(f"""# Model card: {name}
@@ -118,7 +122,7 @@ def main():
 | inference cost | {gflop:.0f} GFLOP per 376×541 light field (convolutions) |
 | trained for | N = {card.get('n_shots')} shot(s), `{card.get('ccm')}` ψ, CFA {card.get('cfa')}, noise {card.get('noise')} |
 | data | {', '.join(card.get('train', []))} (5 real light fields, central 5×5 views) + dead leaves, share {card.get('synthetic_share')} |
-| steps | {card.get('steps')} (batch 8, 48×48 patches){'; ' + lineage(run) if lineage(run) else ''} |
+| steps | {card.get('steps')} (batch {data['batch']}, {data['patch']}×{data['patch']} patches){'; ' + lineage(run) if lineage(run) else ''} |
 | wall time | {card.get('hours'):.2f} h of training |
 | hardware | one CPU thread ({platform.processor() or platform.machine()}), sharing a 2-core machine |
 | recipe | configs/{run}.toml (L1, Adam β = (0.9, 0.98), ε = 1e-5, gradient values clipped to ±1, {lr}) |

@@ -74,6 +74,18 @@ def test_resume_with_another_config_keeps_the_earlier_one_on_record(tmp_path):
     assert (now["data"]["noise"], now["run"]["steps"]) == ("low", 4)
 
 
+def test_a_setting_added_since_at_its_default_is_not_a_change_of_recipe(tmp_path):
+    import json
+    assert main(["train", str(_cfg(tmp_path, "r")), "--steps", "2", "--no-progress"]) == 0
+    path = tmp_path / "r" / "config.json"
+    old = json.loads(path.read_text())
+    del old["data"]["shear_max"]                      # as written by a version without that setting
+    path.write_text(json.dumps(old))
+    assert main(["train", str(_cfg(tmp_path, "r")), "--steps", "2", "--resume", "--no-progress"]) == 0
+    assert not list((tmp_path / "r").glob("config.until-*.json"))
+    assert json.loads(path.read_text())["data"]["shear_max"] == 0.0   # recorded in full from now on
+
+
 def test_training_keeps_mu_inside_its_clamp(tmp_path):
     from recon.models import load_model, save_model
     from recon.unrolled import ModelConfig, UnrolledHQS
