@@ -29,8 +29,9 @@ SHIPS = [  # shipped name, run, N it is validated at[, weights file of the run: 
     ("cf-hqs-n2", "cf-hqs-n23-robust2-anneal", 2),
     ("cf-hqs-n3", "cf-hqs-n23-robust2-anneal", 3),
     # best on the noiseless independent-ψ protocol, but not for noisy interpolated ψ (docs/training.md)
-    ("cf-hqs-n2-noiseless", "cf-hqs-n23-anneal", 2),
-    ("cf-hqs-n3-noiseless", "cf-hqs-n23-anneal", 3),
+    # N-specialist anneal forks of cf-hqs-n23, each at its best validation
+    ("cf-hqs-n2-noiseless", "cf-hqs-n2-anneal2", 2, "best"),
+    ("cf-hqs-n3-noiseless", "cf-hqs-n3-anneal", 3, "best"),
     ("ss-hqs-n1", "ss-hqs-n1", 1),
 ]
 
@@ -43,6 +44,9 @@ FORKS = {
     "cf-hqs-n23-robust2": ("cf-hqs-n23-robust", 8024),
     "cf-hqs-n23-robust2-anneal": ("cf-hqs-n23-robust2", 10880),
     "cf-hqs-n23-anneal": ("cf-hqs-n23", 7032),
+    "cf-hqs-n2-anneal": ("cf-hqs-n23", 10100),
+    "cf-hqs-n2-anneal2": ("cf-hqs-n23", 11128),
+    "cf-hqs-n3-anneal": ("cf-hqs-n23", 11128),
 }
 # what each run trained on / with, as it reads in a lineage
 RECIPES = {
@@ -52,6 +56,9 @@ RECIPES = {
                            "μ projected onto its clamp from step 8470)"),
     "cf-hqs-n23-robust2-anneal": "lr 1e-4",
     "cf-hqs-n23-anneal": "lr 1e-4",
+    "cf-hqs-n2-anneal": "N = 2 only at lr 1e-4",
+    "cf-hqs-n2-anneal2": "N = 2 only at lr 1e-4",
+    "cf-hqs-n3-anneal": "N = 3 only at lr 1e-4",
 }
 
 
@@ -73,7 +80,7 @@ def lineage(run: str) -> str | None:
 # card rows for models with a known limit
 WARNINGS = {
     n: ("| limits | trained noiseless on independent ψ only: with interpolated-model ψ and sensor noise it "
-        "collapses (13.7 dB against 28.1 for cf-hqs-n3 on a 128×128 Begonia crop at N = 3, docs/training.md); use it for "
+        "collapses (12.4 dB against 28.1 for cf-hqs-n3 on a 128×128 Begonia crop at N = 3, docs/results/robustness_n3_2026-12-16_session4.txt); use it for "
         "simulations and low-noise captures, cf-hqs-nN otherwise |\n")
     for n in ("cf-hqs-n2-noiseless", "cf-hqs-n3-noiseless")
 }
