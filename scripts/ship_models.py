@@ -27,7 +27,8 @@ SHIPS = [  # shipped name, run, N it is validated at[, weights file of the run: 
     # the defaults for N = 2, 3 must hold up on the camera's ψ with noise: re-ship them from the
     # robust run only once benchmarks/robustness.py shows it at least as good as the shipped ones there
     ("cf-hqs-n2", "cf-hqs-n23-robust2-anneal", 2),
-    ("cf-hqs-n3", "cf-hqs-n23-robust2-anneal", 3),
+    # (an N = 2 specialist of it, cf-hqs-n2-robust-anneal, lost 0.6 dB on interpolated ψ: not shipped)
+    ("cf-hqs-n3", "cf-hqs-n3-robust-anneal", 3, "best"),
     # best on the noiseless independent-ψ protocol, but not for noisy interpolated ψ (docs/training.md)
     # N-specialist anneal forks of cf-hqs-n23, each at its best validation
     ("cf-hqs-n2-noiseless", "cf-hqs-n2-anneal2", 2, "best"),
@@ -47,6 +48,8 @@ FORKS = {
     "cf-hqs-n2-anneal": ("cf-hqs-n23", 10100),
     "cf-hqs-n2-anneal2": ("cf-hqs-n23", 11128),
     "cf-hqs-n3-anneal": ("cf-hqs-n23", 11128),
+    "cf-hqs-n2-robust-anneal": ("cf-hqs-n23-robust2", 11777),
+    "cf-hqs-n3-robust-anneal": ("cf-hqs-n23-robust2", 11777),
 }
 # what each run trained on / with, as it reads in a lineage
 RECIPES = {
@@ -59,6 +62,8 @@ RECIPES = {
     "cf-hqs-n2-anneal": "N = 2 only at lr 1e-4",
     "cf-hqs-n2-anneal2": "N = 2 only at lr 1e-4",
     "cf-hqs-n3-anneal": "N = 3 only at lr 1e-4",
+    "cf-hqs-n2-robust-anneal": "N = 2 only at lr 1e-4",
+    "cf-hqs-n3-robust-anneal": "N = 3 only at lr 1e-4",
 }
 
 
