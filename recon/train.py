@@ -37,7 +37,7 @@ from optics.layout import lf_to_channels, psi_to_channels
 from optics.sensing import SensingOperator
 from recon.data import DataConfig, PatchSampler, as_choices, simulate_batch
 from recon.metrics import psnr
-from recon.models import save_model
+from recon.models import model_card, save_model
 from recon.tiling import reconstruct_tiled
 from recon.unrolled import ModelConfig, UnrolledHQS
 
@@ -496,7 +496,5 @@ def _card(cfg: TrainConfig, state: dict) -> dict:
 def _best_val(out: Path) -> float:
     """The validation PSNR of ``OUT/best.safetensors`` (−inf when there is none yet). Read from its
     card rather than the checkpoint, so a run killed between the two never replaces a better best."""
-    try:
-        return float(json.loads((out / "best.json").read_text())["card"]["val_psnr"])
-    except (OSError, KeyError, ValueError, TypeError):
-        return -math.inf
+    best = out / "best.safetensors"
+    return float(model_card(best).get("val_psnr", -math.inf)) if best.is_file() else -math.inf

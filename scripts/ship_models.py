@@ -22,18 +22,18 @@ import torch
 from recon.models import WEIGHTS_DIR, load_model
 from recon.train import Validator
 
-SHIPS = [  # shipped name, run, N it is validated at[, weights file of the run: "model" by default]
-    ("cf-hqs-n1", "cf-hqs-n1", 1),
+SHIPS = [  # shipped name, run, N it is validated at, weights file of the run ("model": latest, or "best")
+    ("cf-hqs-n1", "cf-hqs-n1", 1, "model"),
     # the defaults for N = 2, 3 must hold up on the camera's ψ with noise: re-ship them from the
     # robust run only once benchmarks/robustness.py shows it at least as good as the shipped ones there
-    ("cf-hqs-n2", "cf-hqs-n23-robust2-anneal", 2),
+    ("cf-hqs-n2", "cf-hqs-n23-robust2-anneal", 2, "model"),
     # (an N = 2 specialist of it, cf-hqs-n2-robust-anneal, lost 0.6 dB on interpolated ψ: not shipped)
     ("cf-hqs-n3", "cf-hqs-n3-robust-anneal", 3, "best"),
     # best on the noiseless independent-ψ protocol, but not for noisy interpolated ψ (docs/training.md)
     # N-specialist anneal forks of cf-hqs-n23, each at its best validation
     ("cf-hqs-n2-noiseless", "cf-hqs-n2-anneal2", 2, "best"),
     ("cf-hqs-n3-noiseless", "cf-hqs-n3-anneal", 3, "best"),
-    ("ss-hqs-n1", "ss-hqs-n1", 1),
+    ("ss-hqs-n1", "ss-hqs-n1", 1, "model"),
 ]
 
 
@@ -85,7 +85,8 @@ def lineage(run: str) -> str | None:
 # card rows for models with a known limit
 WARNINGS = {
     n: ("| limits | trained noiseless on independent ψ only: with interpolated-model ψ and sensor noise it "
-        "collapses (12.4 dB against 28.1 for cf-hqs-n3 on a 128×128 Begonia crop at N = 3, docs/results/robustness_n3_2026-12-16_session4.txt); use it for "
+        "collapses (12.4 dB against 28.1 for cf-hqs-n3 on a 128×128 Begonia crop at N = 3, "
+        "docs/results/robustness_n3_2026-12-16_session4.txt); use it for "
         "simulations and low-noise captures, cf-hqs-nN otherwise |\n")
     for n in ("cf-hqs-n2-noiseless", "cf-hqs-n3-noiseless")
 }
@@ -99,11 +100,11 @@ def main():
     torch.set_num_threads(1)
     WEIGHTS_DIR.mkdir(exist_ok=True)
     Path("docs/models").mkdir(parents=True, exist_ok=True)
-    for name, run, n, *file in SHIPS:
+    for name, run, n, file in SHIPS:
         if a.only and name not in a.only:
             continue
         src = Path("runs") / run
-        weights = src / f"{(file or ['model'])[0]}.safetensors"
+        weights = src / f"{file}.safetensors"
         if not weights.is_file():
             print(f"{name}: no {weights}, skipped")
             continue
