@@ -241,12 +241,17 @@ class Validator:
         self.shots = SensingOperator(psi_to_channels(self.psi)[None]).A(lf)[0]
         self.name = Path(source).name
 
-    def __call__(self, model: UnrolledHQS, device: str) -> float:
+    def reconstruct(self, model: UnrolledHQS, device: str) -> np.ndarray:
+        """The model's light field ``[U, V, H, W, 3]`` from the validation shots."""
         model.eval()
         rec = reconstruct_tiled(model, self.shots, self.psi, margin=model.receptive_radius, tile=160,
                                 device=device)
         model.train()
-        return psnr(rec, self.truth)
+        return rec
+
+    def __call__(self, model: UnrolledHQS, device: str, crop: int = 0) -> float:
+        """Validation PSNR (dB); ``crop`` pixels are left out on every side of every view."""
+        return psnr(self.reconstruct(model, device), self.truth, crop)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -20,6 +20,7 @@ from pathlib import Path
 import torch
 
 from recon.models import WEIGHTS_DIR, load_model
+from recon.metrics import psnr
 from recon.train import Validator
 
 SHIPS = [  # shipped name, run, N it is validated at, weights file of the run ("model": latest, or "best")
@@ -112,10 +113,13 @@ def main():
         meta = json.loads(weights.with_suffix(".json").read_text())
         card = meta["card"]
         t = time.time()
-        val = Validator(a.val, n, 0, tuple(model.config.views), card.get("cfa", "RGGB"))(model, "cpu")
+        validator = Validator(a.val, n, 0, tuple(model.config.views), card.get("cfa", "RGGB"))
+        rec = validator.reconstruct(model, "cpu")
         val_s = time.time() - t
+        val, val_inner = psnr(rec, validator.truth), psnr(rec, validator.truth, crop=1)
         shutil.copy(weights, WEIGHTS_DIR / f"{name}.safetensors")
-        meta["card"] = dict(card, shipped_as=name, validated_n_shots=n, val_psnr_begonia=round(val, 3))
+        meta["card"] = dict(card, shipped_as=name, validated_n_shots=n, val_psnr_begonia=round(val, 3),
+                            val_psnr_begonia_frame_excluded=round(val_inner, 3))
         (WEIGHTS_DIR / f"{name}.json").write_text(json.dumps(meta, indent=2))
         cfg = model.config
         params = sum(p.numel() for p in model.parameters())
@@ -140,6 +144,7 @@ def main():
 | hardware | one CPU thread ({platform.processor() or platform.machine()}), sharing a 2-core machine |
 | recipe | configs/{run}.toml (L1, Adam β = (0.9, 0.98), ε = 1e-5, gradient values clipped to ±1, {lr}) |
 {WARNINGS.get(name, '')}| **validation PSNR** | **{val:.2f} dB** on Begonia (whole 5×5 light field, no crop, noiseless, independent ψ seed 0, N = {n}) |
+| without Begonia's 1-px frame | {val_inner:.2f} dB (a decoding artefact: first and last columns dark or dark on every other row; see docs/training.md) |
 
 Measured by `scripts/ship_models.py` ({val_s:.0f} s); rerun with `lfcam train configs/{run}.toml --resume`
 to train further. Validation during training (N = {card.get('n_shots')}{' drawn per batch; logged at the run''s val_shots' if len(card.get('n_shots') or []) > 1 else ''}):

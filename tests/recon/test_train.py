@@ -226,3 +226,16 @@ def test_best_weights_are_those_of_the_highest_validation(tmp_path):
     assert main(["train", str(_cfg(tmp_path, "a", steps=10)), "--set", "run.val_every=1", "--resume",
                  "--no-progress"]) == 0
     assert json.loads((tmp_path / "a" / "best.json").read_text())["card"]["steps"] == best_step
+
+
+def test_validator_can_leave_the_frame_out():
+    from recon.metrics import psnr
+    from recon.train import Validator
+    from recon.unrolled import ModelConfig, UnrolledHQS
+    torch.manual_seed(0)
+    model = UnrolledHQS(ModelConfig(iterations=2, features=8, layers=2))
+    v = Validator("dead-leaves:5:24x24", 2, 0, (5, 5), "RGGB")
+    rec = v.reconstruct(model, "cpu")
+    assert rec.shape == v.truth.shape == (5, 5, 24, 24, 3)
+    assert v(model, "cpu", crop=1) == pytest.approx(psnr(rec[:, :, 1:-1, 1:-1], v.truth[:, :, 1:-1, 1:-1]), abs=1e-4)
+    assert v(model, "cpu", crop=1) != pytest.approx(v(model, "cpu"), abs=1e-3)
