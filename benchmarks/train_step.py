@@ -16,13 +16,13 @@ import numpy as np
 import torch
 
 from recon.data import PatchSampler
-from recon.train import load_config, train_step
+from recon.train import PRECISIONS, load_config, train_step
 from recon.unrolled import UnrolledHQS
 
 
-def step_seconds(path: str, steps: int) -> tuple[float, float]:
+def step_seconds(path: str, steps: int, overrides: list[str] = ()) -> tuple[float, float]:
     """Median seconds of ``recon.train.train_step`` for the config at ``path``, and its GFLOP/LF."""
-    cfg = load_config(path)
+    cfg = load_config(path, overrides)
     model = UnrolledHQS(cfg.model)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.optim.lr, betas=cfg.optim.betas, eps=cfg.optim.eps)
     sampler = PatchSampler(cfg.data, seed=0)
@@ -40,14 +40,20 @@ def main() -> None:
     ap.add_argument("configs", nargs="+")
     ap.add_argument("--steps", type=int, default=5)
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--precision", nargs="+", default=["fp32"], choices=PRECISIONS,
+                    help="time each config at each of these (run.precision); bf16 needs a CPU with AMX to pay")
+    ap.add_argument("--set", nargs="*", default=[], metavar="SECTION.KEY=VALUE",
+                    help="config overrides applied to every config (e.g. model.features=128)")
     a = ap.parse_args()
     torch.set_num_threads(a.threads)
-    print(f"{'config':<34s} {'K':>3s} {'F':>4s} {'prior':<12s} {'GFLOP/LF':>9s} {'s/step':>7s} {'h/1000':>7s}")
+    print(f"{'config':<34s} {'K':>3s} {'F':>4s} {'prior':<12s} {'GFLOP/LF':>9s} {'prec':>5s} {'s/step':>7s} {'h/1000':>7s}")
     for path in a.configs:
-        cfg = load_config(path)
-        s, gflop = step_seconds(path, a.steps)
-        print(f"{path:<34s} {cfg.model.iterations:>3d} {cfg.model.features:>4d} {cfg.model.prior:<12s} "
-              f"{gflop:9.0f} {s:7.2f} {s * 1000 / 3600:7.2f}", flush=True)
+        for precision in a.precision:
+            overrides = [*a.set, f"run.precision='{precision}'"]
+            cfg = load_config(path, overrides)
+            s, gflop = step_seconds(path, a.steps, overrides)
+            print(f"{path:<34s} {cfg.model.iterations:>3d} {cfg.model.features:>4d} {cfg.model.prior:<12s} "
+                  f"{gflop:9.0f} {precision:>5s} {s:7.2f} {s * 1000 / 3600:7.2f}", flush=True)
 
 
 if __name__ == "__main__":

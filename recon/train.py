@@ -39,7 +39,7 @@ from recon.data import DataConfig, PatchSampler, as_choices, simulate_batch
 from recon.metrics import psnr
 from recon.models import model_card, save_model
 from recon.tiling import reconstruct_tiled
-from recon.unrolled import ModelConfig, UnrolledHQS
+from recon.unrolled import ModelConfig, UnrolledHQS, copy_widened
 
 
 @dataclass
@@ -50,6 +50,9 @@ class OptimConfig:
     grad_clip: float = 1.0            # gradient value clipping to [−c, c]
     decay_at: list[int] = field(default_factory=list)   # steps where lr is multiplied by decay
     decay: float = 0.1
+
+
+PRECISIONS = ("fp32", "bf16")
 
 
 @dataclass
@@ -63,6 +66,10 @@ class RunConfig:
     seed: int = 0
     threads: int = 1
     device: str = "cpu"
+    # "bf16": the training forward pass runs under autocast to bfloat16 (convolutions in bf16,
+    # the data steps and the loss in fp32): 1.8x the steps per hour on a CPU with AMX, at a
+    # precision floor of ~0.2 dB; validation always runs in fp32 (docs/training.md)
+    precision: str = "fp32"
     out: str = "runs/default"
 
 
@@ -157,6 +164,7 @@ def validate(cfg: TrainConfig) -> None:
         (d.patch >= 8 and d.batch >= 1, "data.patch must be >= 8 and data.batch >= 1"),
         (0.0 <= d.shear_max <= 4.0, "data.shear_max must be in [0, 4] pixels per view step"),
         (cfg.run.steps >= 1, "run.steps must be >= 1"),
+        (cfg.run.precision in PRECISIONS, f"run.precision must be one of {', '.join(PRECISIONS)}, not {cfg.run.precision!r}"),
     ]
     for ok, msg in checks:
         if not ok:
@@ -266,8 +274,9 @@ def train_step(net: torch.nn.Module, model: UnrolledHQS, opt: torch.optim.Optimi
     the μ projection act on ``model``'s parameters."""
     lf = torch.from_numpy(np.stack([sampler.patch() for _ in range(cfg.data.batch)]))
     b = simulate_batch(lf, n_shots, cfg.data.ccm, cfg.data.cfa, cfg.data.noise, gen)
-    pred = net(b["shots"].to(device), b["psi"].to(device))
-    loss = F.l1_loss(pred, b["lf"].to(device))
+    with torch.autocast(torch.device(device).type, dtype=torch.bfloat16, enabled=cfg.run.precision == "bf16"):
+        pred = net(b["shots"].to(device), b["psi"].to(device))
+    loss = F.l1_loss(pred.float(), b["lf"].to(device))
     opt.zero_grad(set_to_none=True)
     loss.backward()
     torch.nn.utils.clip_grad_value_(model.parameters(), cfg.optim.grad_clip)
@@ -352,7 +361,10 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, init: s
     model = UnrolledHQS(cfg.model).to(device)
     if init:
         from recon.models import load_model
-        model.load_state_dict(load_model(init).state_dict())
+        try:
+            copy_widened(load_model(init), model)   # the same size: a plain copy
+        except ValueError as e:
+            raise ConfigError(f"--init {init}: {e}") from None
     opt = torch.optim.Adam(model.parameters(), lr=cfg.optim.lr, betas=cfg.optim.betas, eps=cfg.optim.eps)
     sampler = PatchSampler(cfg.data, seed=cfg.run.seed * 1000 + rank)
     gen = torch.Generator().manual_seed(cfg.run.seed * 1000 + rank + 1)

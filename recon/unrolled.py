@@ -134,3 +134,44 @@ class UnrolledHQS(nn.Module):
         """GFLOP of the convolutions for one light field of ``shape`` (H, W) pixels; the default
         is the paper's Lytro size, the unit the issues and benchmarks compare models in."""
         return self.flops_per_pixel() * shape[0] * shape[1] / 1e9
+
+
+WIDENABLE_PRIORS = ("conv2d", "multiscale")
+
+
+@torch.no_grad()
+def copy_widened(source: UnrolledHQS, target: UnrolledHQS) -> None:
+    """Load a narrower trained model into ``target`` so that it computes the same function.
+
+    ``target`` may have more features F than ``source`` and must agree on everything else. Every
+    convolution's block for the old channels is copied; the weights by which an old channel
+    would read a new one are zeroed, and the new channels keep ``target``'s random init. The new
+    channels are thus computed but read by nothing: the output is unchanged, while their
+    outgoing weights receive gradients at once (``d loss / d w = upstream × activation``), so
+    training grows into the width. μ, δ (and SS-HQS's step sizes) are copied.
+    """
+    s, t = source.config, target.config
+    keys = ("data_step", "iterations", "prior", "layers", "views", "colours")
+    differ = [k for k in keys if getattr(s, k) != getattr(t, k)]
+    if differ or t.features < s.features:
+        raise ValueError(f"cannot widen a model into this one: {', '.join(differ) or 'fewer features'} differ "
+                         f"({s.to_json()} → {t.to_json()})")
+    if s.features < t.features and s.prior not in WIDENABLE_PRIORS:
+        raise ValueError(f"widening is implemented for priors {', '.join(WIDENABLE_PRIORS)}, not {s.prior!r}")
+    src = dict(source.named_modules())
+    for name, m in target.named_modules():
+        if isinstance(m, (nn.Conv2d, nn.ConvTranspose2d)):
+            w_s, w_t = src[name].weight, m.weight
+            # Conv2d weights are [out, in, kh, kw]; ConvTranspose2d weights are [in, out, kh, kw]
+            o, i = (0, 1) if isinstance(m, nn.Conv2d) else (1, 0)
+            O, I = w_s.shape[o], w_s.shape[i]
+            old_out = w_t.narrow(o, 0, O)
+            old_out.zero_()
+            old_out.narrow(i, 0, I).copy_(w_s)
+            if m.bias is not None:
+                m.bias[:O].copy_(src[name].bias)
+    target.mu.copy_(source.mu)
+    for p_t, p_s in zip(target.prox, source.prox):
+        p_t.delta.copy_(p_s.delta)
+    if t.data_step == "gradient":
+        target.step.copy_(source.step)

@@ -239,3 +239,28 @@ def test_validator_can_leave_the_frame_out():
     assert rec.shape == v.truth.shape == (5, 5, 24, 24, 3)
     assert v(model, "cpu", crop=1) == pytest.approx(psnr(rec[:, :, 1:-1, 1:-1], v.truth[:, :, 1:-1, 1:-1]), abs=1e-4)
     assert v(model, "cpu", crop=1) != pytest.approx(v(model, "cpu"), abs=1e-3)
+
+
+def test_bf16_training_follows_fp32_and_resumes_exactly(tmp_path):
+    """Autocast to bfloat16 changes the arithmetic of the convolutions, not what is learned: the
+    losses track the fp32 run's closely, yet differ, and a resumed bf16 run is bit-exact."""
+    def losses(out):
+        rows = [r.split(",") for r in (tmp_path / out / "log.csv").read_text().splitlines()[1:]]
+        return [float(r[2]) for r in rows]
+
+    bf16 = ["--set", "run.precision='bf16'", "--no-progress"]
+    assert main(["train", str(_cfg(tmp_path, "fp32")), "--no-progress"]) == 0
+    assert main(["train", str(_cfg(tmp_path, "bf")), *bf16]) == 0
+    assert main(["train", str(_cfg(tmp_path, "bf2")), "--steps", "2", *bf16]) == 0
+    assert main(["train", str(_cfg(tmp_path, "bf2")), "--resume", *bf16]) == 0
+    a, b = losses("fp32"), losses("bf")
+    assert len(a) == len(b) >= 2
+    assert a != b and max(abs(x - y) / x for x, y in zip(a, b)) < 0.02
+    wb, wb2 = _weights(tmp_path / "bf" / "model.safetensors"), _weights(tmp_path / "bf2" / "model.safetensors")
+    assert all(torch.equal(wb[k], wb2[k]) for k in wb)
+    assert all(v.dtype == torch.float32 for v in wb.values())   # the weights stay fp32
+
+
+def test_unknown_precision_is_refused(tmp_path, capsys):
+    assert main(["train", str(_cfg(tmp_path, "p")), "--set", "run.precision='fp8'", "--no-progress"]) != 0
+    assert "run.precision must be one of fp32, bf16" in capsys.readouterr().err

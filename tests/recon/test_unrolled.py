@@ -113,3 +113,39 @@ def test_inference_fast_path_equals_the_autograd_path(N, prior):
     slow = model(I, psi)   # autograd records: dense data step, out-of-place prox
     assert slow.requires_grad
     assert torch.allclose(fast, slow.detach(), atol=1e-5, rtol=0)
+
+
+@pytest.mark.parametrize("prior", ["conv2d", "multiscale"])
+def test_a_widened_model_computes_what_the_narrow_one_did_and_can_learn_the_width(prior):
+    from recon.unrolled import copy_widened
+    shots, psi, _ = _batch(N=2, size=16)
+    torch.manual_seed(0)
+    narrow = UnrolledHQS(ModelConfig(iterations=2, prior=prior, features=6, layers=4))
+    with torch.no_grad():   # a "trained" model: μ and δ away from their initial values
+        narrow.mu.uniform_(0.1, 3)
+        for p in narrow.prox:
+            p.delta.fill_(0.7)
+    wide = UnrolledHQS(ModelConfig(iterations=2, prior=prior, features=10, layers=4))
+    before = wide(shots, psi, clip=False)
+    copy_widened(narrow, wide)
+    out = wide(shots, psi, clip=False)
+    assert torch.allclose(out, narrow(shots, psi, clip=False), atol=1e-5)
+    assert not torch.allclose(out, before, atol=1e-3)
+    # the new channels are computed (random incoming weights) but read by nothing yet: their
+    # outgoing weights are zero, and get a gradient from the first step on
+    conv = wide.prox[0].residual.convs[1] if prior == "conv2d" else wide.prox[0].residual.mid[0]
+    assert conv.weight[6:].abs().sum() > 0 and conv.weight[:6, 6:].abs().sum() == 0
+    out.abs().mean().backward()
+    assert conv.weight.grad[:6, 6:].abs().sum() > 0
+
+
+def test_widening_refuses_models_that_differ_in_more_than_width():
+    from recon.unrolled import copy_widened
+    small = UnrolledHQS(ModelConfig(iterations=2, features=6, layers=3))
+    with pytest.raises(ValueError, match="iterations"):
+        copy_widened(small, UnrolledHQS(ModelConfig(iterations=3, features=8, layers=3)))
+    with pytest.raises(ValueError, match="fewer features"):
+        copy_widened(UnrolledHQS(ModelConfig(iterations=2, features=8, layers=3)), small)
+    with pytest.raises(ValueError, match="separable4d"):
+        copy_widened(UnrolledHQS(ModelConfig(iterations=1, prior="separable4d", features=2, layers=2)),
+                     UnrolledHQS(ModelConfig(iterations=1, prior="separable4d", features=3, layers=2)))
