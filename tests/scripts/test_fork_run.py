@@ -1,0 +1,58 @@
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+from safetensors import safe_open
+
+from lfcam.cli import main
+
+ROOT = Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(ROOT / "scripts"))
+from fork_run import set_setting  # noqa: E402
+
+TINY = """# a tiny run
+[model]
+iterations = 2
+features = 8
+[data]
+synthetic_share = 1.0
+patch = 16
+batch = 2
+n_shots = [1, 2]
+
+[run]
+steps = {steps}
+ckpt_every = 2
+out = "runs/parent"
+"""
+
+
+def test_set_setting_replaces_inserts_and_adds_sections():
+    t = set_setting(TINY, "data", "n_shots", "[3]")
+    assert "n_shots = [3]" in t and "n_shots = [1, 2]" not in t
+    t = set_setting(t, "data", "cfa", '"GRBG"')
+    assert t.index('cfa = "GRBG"') < t.index("[run]")        # inside [data], before [run]
+    t = set_setting(t, "optim", "decay_at", "[4]")
+    assert t.rstrip().endswith("[optim]\ndecay_at = [4]")
+
+
+def test_a_fork_resumes_where_the_parent_stopped_with_its_new_settings(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "configs").mkdir()
+    (tmp_path / "configs" / "parent.toml").write_text(TINY.format(steps=4))
+    assert main(["train", "configs/parent.toml", "--no-progress"]) == 0
+    cmd = [sys.executable, str(ROOT / "scripts" / "fork_run.py"), "parent", "child",
+           "--set", "data.n_shots=[2]", "run.steps=6", "--note", "N = 2 only"]
+    r = subprocess.run(cmd, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    cfg = (tmp_path / "configs" / "child.toml").read_text()
+    assert cfg.startswith("# N = 2 only: parent forked at step 4 with data.n_shots=[2], run.steps=6.")
+    assert 'out = "runs/child"' in cfg and "n_shots = [2]" in cfg
+    assert main(["train", "configs/child.toml", "--resume", "--no-progress"]) == 0
+    with safe_open(str(tmp_path / "runs" / "child" / "checkpoint.safetensors"), "pt") as f:
+        assert json.loads(f.metadata()["state"])["step"] == 6    # continued from 4 to 6
+    assert (tmp_path / "runs" / "child" / "config.until-4.json").is_file()   # the change is on record
+    # forking onto an existing name is refused, and nothing is overwritten
+    r = subprocess.run(cmd, capture_output=True, text=True)
+    assert r.returncode == 1 and "exists already" in r.stderr
