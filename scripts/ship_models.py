@@ -31,9 +31,9 @@ SHIPS = [  # shipped name, run, N it is validated at, weights file of the run ("
     # (an N = 2 specialist of it, cf-hqs-n2-robust-anneal, lost 0.6 dB on interpolated ψ: not shipped)
     ("cf-hqs-n3", "cf-hqs-n3-robust-anneal", 3, "best"),
     # best on the noiseless independent-ψ protocol, but not for noisy interpolated ψ (docs/training.md)
-    # N-specialist anneal forks of cf-hqs-n23, each at its best validation
-    ("cf-hqs-n2-noiseless", "cf-hqs-n2-anneal2", 2, "best"),
-    ("cf-hqs-n3-noiseless", "cf-hqs-n3-anneal", 3, "best"),
+    # N-specialist anneal forks of the (bf16) mainline, each at its best validation
+    ("cf-hqs-n2-noiseless", "cf-hqs-n2-anneal3", 2, "best"),
+    ("cf-hqs-n3-noiseless", "cf-hqs-n3-anneal3", 3, "best"),
     ("ss-hqs-n1", "ss-hqs-n1", 1, "model"),
 ]
 
@@ -51,7 +51,14 @@ FORKS = {
     "cf-hqs-n3-anneal": ("cf-hqs-n23", 11128),
     "cf-hqs-n2-robust-anneal": ("cf-hqs-n23-robust2", 11777),
     "cf-hqs-n3-robust-anneal": ("cf-hqs-n23-robust2", 11777),
+    "cf-hqs-n23-bf16": ("cf-hqs-n23", 12109),
+    "cf-hqs-n3-anneal3": ("cf-hqs-n23-bf16", 17111),
+    "cf-hqs-n2-anneal3": ("cf-hqs-n23-bf16", 17111),
+    "cf-hqs-n3-f128-anneal": ("cf-hqs-n23-f128", 2616),
 }
+# runs that started afresh (step 0) from a narrower model grown wider (lfcam train --init,
+# recon.unrolled.copy_widened): (the narrow run, its step, its hours)
+GROWN = {"cf-hqs-n23-f128": ("cf-hqs-n23", 12200, 5.70)}
 # what each run trained on / with, as it reads in a lineage
 RECIPES = {
     "cf-hqs-n23": "cf-hqs-n23 (noiseless, independent ψ, lr 1e-3)",
@@ -65,6 +72,11 @@ RECIPES = {
     "cf-hqs-n3-anneal": "N = 3 only at lr 1e-4",
     "cf-hqs-n2-robust-anneal": "N = 2 only at lr 1e-4",
     "cf-hqs-n3-robust-anneal": "N = 3 only at lr 1e-4",
+    "cf-hqs-n23-bf16": "the same in bf16 (`run.precision`)",
+    "cf-hqs-n23-f128": "grown to F = 128 and trained in bf16 (N ∈ {2, 3}, lr 1e-3)",
+    "cf-hqs-n3-anneal3": "N = 3 only at lr 1e-4 (bf16)",
+    "cf-hqs-n2-anneal3": "N = 2 only at lr 1e-4 (bf16)",
+    "cf-hqs-n3-f128-anneal": "N = 3 only at lr 1e-4 (bf16)",
 }
 
 
@@ -72,13 +84,18 @@ def lineage(run: str) -> str | None:
     """``"cf-hqs-n1 to step 1600 (0.58 h), then <recipe> to step <fork>, …, then <run's recipe>"``."""
     if run == "cf-hqs-n23":
         return "warm-started (`--init`) from {} at {}".format(*WARM_START)
-    if run not in FORKS:
+    if run not in FORKS and run not in GROWN:
         return None
     chain = [run]
     while chain[-1] in FORKS:
         chain.append(FORKS[chain[-1]][0])
-    chain.reverse()                                   # cf-hqs-n23, …, run
+    chain.reverse()                                   # cf-hqs-n23 (or a grown run), …, run
     legs = [f"{RECIPES[a]} to step {FORKS[b][1]}" for a, b in zip(chain, chain[1:])]
+    if chain[0] in GROWN:
+        narrow, step, hours = GROWN[chain[0]]
+        return (", then ".join(["{} to {}".format(*WARM_START), f"{RECIPES[narrow]} to step {step}", *legs,
+                                RECIPES[run]])
+                + f"; steps and hours count from the growth ({hours:.2f} h of narrower training before it)")
     return (", then ".join(["{} to {}".format(*WARM_START), *legs, RECIPES[run]])
             + "; steps and hours count from the cf-hqs-n23 start")
 
@@ -86,8 +103,8 @@ def lineage(run: str) -> str | None:
 # card rows for models with a known limit
 WARNINGS = {
     n: ("| limits | trained noiseless on independent ψ only: with interpolated-model ψ and sensor noise it "
-        "collapses (12.4 dB against 28.1 for cf-hqs-n3 on a 128×128 Begonia crop at N = 3, "
-        "docs/results/robustness_n3_2026-12-16_session4.txt); use it for "
+        "collapses (12.2 dB against 28.4 for cf-hqs-n3 on a 128×128 Begonia crop at N = 3, "
+        "docs/results/robustness_n3_2026-12-16_session5.txt); use it for "
         "simulations and low-noise captures, cf-hqs-nN otherwise |\n")
     for n in ("cf-hqs-n2-noiseless", "cf-hqs-n3-noiseless")
 }
@@ -128,6 +145,8 @@ def main():
                 if r["val_psnr"] and int(r["step"]) <= card.get("steps", 1e12)]
         run_cfg = json.loads((src / "config.json").read_text())
         optim, data = run_cfg["optim"], run_cfg["data"]
+        bf16_note = ("; this run's training forward passes in bf16 on the CPU's AMX (`run.precision`)"
+                     if run_cfg["run"].get("precision", "fp32") == "bf16" else "")
         lr = f"lr {optim['lr']:g}" + "".join(f", × {optim['decay']:g} from step {k}" for k in optim["decay_at"])
         curve = "\n".join(f"| {r['step']} | {float(r['hours']):.2f} | {float(r['val_psnr']):.2f} |" for r in vals)
         (Path("docs/models") / f"{name}.md").write_text(f"""# Model card: {name}
@@ -141,7 +160,7 @@ def main():
 | data | {', '.join(card.get('train', []))} (5 real light fields, central 5×5 views) + dead leaves, share {card.get('synthetic_share')} |
 | steps | {card.get('steps')} (batch {data['batch']}, {data['patch']}×{data['patch']} patches){'; ' + lineage(run) if lineage(run) else ''} |
 | wall time | {card.get('hours'):.2f} h of training |
-| hardware | one CPU thread ({platform.processor() or platform.machine()}), sharing a 2-core machine |
+| hardware | one CPU thread ({platform.processor() or platform.machine()}), sharing a 2-core machine{bf16_note} |
 | recipe | configs/{run}.toml (L1, Adam β = (0.9, 0.98), ε = 1e-5, gradient values clipped to ±1, {lr}) |
 {WARNINGS.get(name, '')}| **validation PSNR** | **{val:.2f} dB** on Begonia (whole 5×5 light field, no crop, noiseless, independent ψ seed 0, N = {n}) |
 | without Begonia's 1-px frame | {val_inner:.2f} dB (a decoding artefact: first and last columns dark or dark on every other row; see docs/training.md) |
