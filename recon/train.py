@@ -67,8 +67,9 @@ class RunConfig:
     threads: int = 1
     device: str = "cpu"
     # "bf16": the training forward pass runs under autocast to bfloat16 (convolutions in bf16,
-    # the data steps and the loss in fp32): 1.8x the steps per hour on a CPU with AMX, at a
-    # precision floor of ~0.2 dB; validation always runs in fp32 (docs/training.md)
+    # the data steps and the loss in fp32): 1.8x the steps per hour on a CPU with AMX, and in an
+    # A/B the same loss and validation PSNR per step as fp32; validation always runs in fp32
+    # (docs/training.md)
     precision: str = "fp32"
     out: str = "runs/default"
 
