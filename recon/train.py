@@ -360,12 +360,18 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, init: s
             raise ConfigError(f"{ckpt} exists: pass --resume to continue it, or choose another --out")
     torch.manual_seed(cfg.run.seed)
     model = UnrolledHQS(cfg.model).to(device)
+    if init and resume:
+        raise ConfigError("--init with --resume: a resumed run continues its checkpoint's weights; drop one")
     if init:
-        from recon.models import load_model
+        from recon.models import load_model, model_card, resolve
         try:
             copy_widened(load_model(init), model)   # the same size: a plain copy
         except ValueError as e:
             raise ConfigError(f"--init {init}: {e}") from None
+        if rank == 0:
+            src, card = resolve(init), model_card(init)
+            parent = src.parent.name if src.parent.parent.name == "runs" else str(src)
+            record_lineage(out, parent, card.get("steps", 0), card.get("hours", 0.0), restart=True)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.optim.lr, betas=cfg.optim.betas, eps=cfg.optim.eps)
     sampler = PatchSampler(cfg.data, seed=cfg.run.seed * 1000 + rank)
     gen = torch.Generator().manual_seed(cfg.run.seed * 1000 + rank + 1)
@@ -451,6 +457,25 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, init: s
         dist.barrier()
         dist.destroy_process_group()
     return out
+
+
+LINEAGE_FILE = "lineage.json"
+
+
+def record_lineage(out: Path, parent: str, step: int, hours: float, restart: bool) -> None:
+    """Write ``OUT/lineage.json``: what this run started from, for its model card's history.
+
+    ``parent`` is the run (its folder name under runs/) or the model file it started from; ``step``
+    and ``hours`` say how far that had trained. ``restart`` is true for a warm start (``--init``:
+    this run counts its steps from 0) and false for a fork (scripts/fork_run.py: it counts on)."""
+    (out / LINEAGE_FILE).write_text(json.dumps(
+        {"parent": parent, "step": int(step), "hours": round(float(hours), 6), "restart": restart}, indent=2))
+
+
+def read_lineage(out: Path) -> dict | None:
+    """``OUT/lineage.json`` as written by :func:`record_lineage`, or None for a run begun from scratch."""
+    path = out / LINEAGE_FILE
+    return json.loads(path.read_text()) if path.is_file() else None
 
 
 def _record_config(out: Path, cfg: TrainConfig, step: int) -> None:

@@ -4,12 +4,13 @@
         --set data.n_shots=[3] optim.decay_at=[14800] run.precision='"fp32"' \\
         --note "N = 3 specialist + anneal of the bf16 mainline"
 
-Copies runs/PARENT/{checkpoint, the optimiser file it names, log.csv, config.json} to runs/CHILD
-and writes configs/CHILD.toml: the parent's config with run.out = runs/CHILD, the ``--set``
-settings (TOML values) and a first comment line saying where it forked. Stop the parent first
-(SIGTERM saves a checkpoint) so that the checkpoint and its optimiser file belong together.
+Copies runs/PARENT/{checkpoint, the optimiser file it names, log.csv, config.json} to runs/CHILD,
+records the fork in runs/CHILD/lineage.json (the model card's history) and writes
+configs/CHILD.toml: the parent's config with run.out = runs/CHILD, the ``--set`` settings (TOML
+values) and a first comment line saying where it forked. Stop the parent first (SIGTERM saves a
+checkpoint) so that the checkpoint and its optimiser file belong together.
 Then: ``lfcam train configs/CHILD.toml --resume`` (the changed settings are recorded as
-``config.until-<step>.json``). Add the fork to FORKS in scripts/ship_models.py if it may ship.
+``config.until-<step>.json``). Add a RECIPES line in scripts/ship_models.py if it may ship.
 """
 from __future__ import annotations
 
@@ -21,6 +22,8 @@ import sys
 from pathlib import Path
 
 from safetensors import safe_open
+
+from recon.train import record_lineage
 
 
 def set_setting(toml: str, section: str, key: str, value: str) -> str:
@@ -59,7 +62,11 @@ def main() -> int:
         return 1
     with safe_open(str(ckpt), "pt") as f:
         meta = f.metadata() or {}
-    step = json.loads(meta["state"])["step"] if "state" in meta else "?"
+    if "state" not in meta:
+        print(f"{ckpt}: not a training checkpoint (no state in its metadata)", file=sys.stderr)
+        return 1
+    state = json.loads(meta["state"])
+    step = state["step"]
     files = [ckpt, src / "log.csv", src / "config.json"]
     if meta.get("optimizer_file"):
         files.append(src / meta["optimizer_file"])
@@ -77,6 +84,7 @@ def main() -> int:
     dst.mkdir(parents=True)
     for p in files:
         shutil.copy2(p, dst / p.name)
+    record_lineage(dst, a.parent, step, state["hours"], restart=False)
     cfg_dst.write_text(f"# {a.note + ': ' if a.note else ''}{a.parent} forked at step {step}"
                        f"{' with ' + ', '.join(a.set) if a.set else ''}.\n" + body)
     print(f"{dst} <- {a.parent} at step {step}; {cfg_dst} written. Next: "

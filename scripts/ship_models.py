@@ -21,7 +21,7 @@ import torch
 
 from recon.models import WEIGHTS_DIR, load_model
 from recon.metrics import psnr
-from recon.train import Validator
+from recon.train import Validator, read_lineage
 
 SHIPS = [  # shipped name, run, N it is validated at, weights file of the run ("model": latest, or "best")
     ("cf-hqs-n1", "cf-hqs-n1", 1, "model"),
@@ -38,27 +38,6 @@ SHIPS = [  # shipped name, run, N it is validated at, weights file of the run ("
 ]
 
 
-# How runs that did not start from scratch came to be (the card's "steps" row). cf-hqs-n23 was
-# warm-started from cf-hqs-n1; every other run here is a fork: (parent run, step of the fork).
-WARM_START = "cf-hqs-n1", "step 1600 (0.58 h)"
-FORKS = {
-    "cf-hqs-n23-robust": ("cf-hqs-n23", 4723),
-    "cf-hqs-n23-robust2": ("cf-hqs-n23-robust", 8024),
-    "cf-hqs-n23-robust2-anneal": ("cf-hqs-n23-robust2", 10880),
-    "cf-hqs-n23-anneal": ("cf-hqs-n23", 7032),
-    "cf-hqs-n2-anneal": ("cf-hqs-n23", 10100),
-    "cf-hqs-n2-anneal2": ("cf-hqs-n23", 11128),
-    "cf-hqs-n3-anneal": ("cf-hqs-n23", 11128),
-    "cf-hqs-n2-robust-anneal": ("cf-hqs-n23-robust2", 11777),
-    "cf-hqs-n3-robust-anneal": ("cf-hqs-n23-robust2", 11777),
-    "cf-hqs-n23-bf16": ("cf-hqs-n23", 12109),
-    "cf-hqs-n3-anneal3": ("cf-hqs-n23-bf16", 17111),
-    "cf-hqs-n2-anneal3": ("cf-hqs-n23-bf16", 17111),
-    "cf-hqs-n3-f128-anneal": ("cf-hqs-n23-f128", 2616),
-}
-# runs that started afresh (step 0) from a narrower model grown wider (lfcam train --init,
-# recon.unrolled.copy_widened): (the narrow run, its step, its hours)
-GROWN = {"cf-hqs-n23-f128": ("cf-hqs-n23", 12200, 5.70)}
 # what each run trained on / with, as it reads in a lineage
 RECIPES = {
     "cf-hqs-n23": "cf-hqs-n23 (noiseless, independent ψ, lr 1e-3)",
@@ -80,24 +59,25 @@ RECIPES = {
 }
 
 
-def lineage(run: str) -> str | None:
-    """``"cf-hqs-n1 to step 1600 (0.58 h), then <recipe> to step <fork>, …, then <run's recipe>"``."""
-    if run == "cf-hqs-n23":
-        return "warm-started (`--init`) from {} at {}".format(*WARM_START)
-    if run not in FORKS and run not in GROWN:
+def lineage(run: str, runs: Path = Path("runs")) -> str | None:
+    """The card's history of a run that did not begin from scratch, from the runs' lineage.json
+    (recon.train.record_lineage): ``"cf-hqs-n1 to step 1600 (0.58 h), then <recipe> to step <fork>,
+    …, then <run's recipe>; steps and hours count from the start of <the latest warm-started run>"``."""
+    legs, counted_from, hours_before, node = [], None, 0.0, run
+    while (link := read_lineage(runs / node)) is not None:
+        hours = f" ({link['hours']:.2f} h)" if link["restart"] else ""
+        legs.append(f"{RECIPES.get(link['parent'], link['parent'])} to step {link['step']}{hours}")
+        if link["restart"]:
+            counted_from = counted_from or node
+            hours_before += link["hours"]
+        node = link["parent"]
+    if not legs:
         return None
-    chain = [run]
-    while chain[-1] in FORKS:
-        chain.append(FORKS[chain[-1]][0])
-    chain.reverse()                                   # cf-hqs-n23 (or a grown run), …, run
-    legs = [f"{RECIPES[a]} to step {FORKS[b][1]}" for a, b in zip(chain, chain[1:])]
-    if chain[0] in GROWN:
-        narrow, step, hours = GROWN[chain[0]]
-        return (", then ".join(["{} to {}".format(*WARM_START), f"{RECIPES[narrow]} to step {step}", *legs,
-                                RECIPES[run]])
-                + f"; steps and hours count from the growth ({hours:.2f} h of narrower training before it)")
-    return (", then ".join(["{} to {}".format(*WARM_START), *legs, RECIPES[run]])
-            + "; steps and hours count from the cf-hqs-n23 start")
+    text = ", then ".join([*reversed(legs), RECIPES.get(run, run)])
+    if counted_from:
+        text += (f"; steps and hours count from the start of {counted_from}, "
+                 f"which followed {hours_before:.2f} h of earlier training")
+    return text
 
 
 # card rows for models with a known limit

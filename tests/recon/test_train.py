@@ -11,42 +11,24 @@ from safetensors.torch import load_file
 from lfcam.cli import main
 from recon.train import ConfigError, load_config
 
-TINY = """
-[model]
-iterations = 2
-features = 8
-[data]
-synthetic_share = 1.0
-patch = 16
-batch = 2
-n_shots = [1, 2]
-[optim]
-decay_at = [3]
-[run]
-steps = {steps}
-val = "dead-leaves:5:24x24"
-val_every = 2
-ckpt_every = 2
-out = "{out}"
-"""
 
 
-def _cfg(tmp_path, out, steps=4):
-    p = tmp_path / f"{out}.toml"
-    p.write_text(TINY.format(steps=steps, out=str(tmp_path / out)))
-    return p
+@pytest.fixture
+def tiny_cfg(tiny_run_config):
+    """``tiny_cfg(tmp_path, out, steps=4)``: a tiny config training into tmp_path/out."""
+    return lambda tmp_path, out, steps=4: tiny_run_config(tmp_path / f"{out}.toml", str(tmp_path / out), steps)
 
 
 def _weights(path):
     return load_file(str(path))
 
 
-def test_resume_continues_exactly(tmp_path):
-    assert main(["train", str(_cfg(tmp_path, "a")), "--no-progress"]) == 0
-    assert main(["train", str(_cfg(tmp_path, "b")), "--steps", "2", "--no-progress"]) == 0
+def test_resume_continues_exactly(tmp_path, tiny_cfg):
+    assert main(["train", str(tiny_cfg(tmp_path, "a")), "--no-progress"]) == 0
+    assert main(["train", str(tiny_cfg(tmp_path, "b")), "--steps", "2", "--no-progress"]) == 0
     with (tmp_path / "b" / "log.csv").open("a") as f:   # a row logged after the last checkpoint
         f.write("3,0.1,0.5,0.001,\n")
-    assert main(["train", str(_cfg(tmp_path, "b")), "--resume", "--no-progress"]) == 0
+    assert main(["train", str(tiny_cfg(tmp_path, "b")), "--resume", "--no-progress"]) == 0
     wa = _weights(tmp_path / "a" / "model.safetensors")
     wb = _weights(tmp_path / "b" / "model.safetensors")
     assert wa.keys() == wb.keys()
@@ -61,12 +43,12 @@ def test_resume_continues_exactly(tmp_path):
     assert (tmp_path / "b" / "curves.png").stat().st_size > 1000
 
 
-def test_resume_with_another_config_keeps_the_earlier_one_on_record(tmp_path):
+def test_resume_with_another_config_keeps_the_earlier_one_on_record(tmp_path, tiny_cfg):
     import json
-    assert main(["train", str(_cfg(tmp_path, "r")), "--steps", "2", "--no-progress"]) == 0
-    assert main(["train", str(_cfg(tmp_path, "r")), "--steps", "2", "--resume", "--no-progress"]) == 0
+    assert main(["train", str(tiny_cfg(tmp_path, "r")), "--steps", "2", "--no-progress"]) == 0
+    assert main(["train", str(tiny_cfg(tmp_path, "r")), "--steps", "2", "--resume", "--no-progress"]) == 0
     assert not list((tmp_path / "r").glob("config.until-*.json"))   # same config: nothing to keep
-    assert main(["train", str(_cfg(tmp_path, "r")), "--set", "data.noise=\"low\"", "--resume",
+    assert main(["train", str(tiny_cfg(tmp_path, "r")), "--set", "data.noise=\"low\"", "--resume",
                  "--no-progress"]) == 0
     before = json.loads((tmp_path / "r" / "config.until-2.json").read_text())
     now = json.loads((tmp_path / "r" / "config.json").read_text())
@@ -74,33 +56,50 @@ def test_resume_with_another_config_keeps_the_earlier_one_on_record(tmp_path):
     assert (now["data"]["noise"], now["run"]["steps"]) == ("low", 4)
 
 
-def test_a_setting_added_since_at_its_default_is_not_a_change_of_recipe(tmp_path):
+def test_a_setting_added_since_at_its_default_is_not_a_change_of_recipe(tmp_path, tiny_cfg):
     import json
-    assert main(["train", str(_cfg(tmp_path, "r")), "--steps", "2", "--no-progress"]) == 0
+    assert main(["train", str(tiny_cfg(tmp_path, "r")), "--steps", "2", "--no-progress"]) == 0
     path = tmp_path / "r" / "config.json"
     old = json.loads(path.read_text())
     del old["data"]["shear_max"]                      # as written by a version without that setting
     path.write_text(json.dumps(old))
-    assert main(["train", str(_cfg(tmp_path, "r")), "--steps", "2", "--resume", "--no-progress"]) == 0
+    assert main(["train", str(tiny_cfg(tmp_path, "r")), "--steps", "2", "--resume", "--no-progress"]) == 0
     assert not list((tmp_path / "r").glob("config.until-*.json"))
     assert json.loads(path.read_text())["data"]["shear_max"] == 0.0   # recorded in full from now on
 
 
-def test_training_keeps_mu_inside_its_clamp(tmp_path):
+def test_training_keeps_mu_inside_its_clamp(tmp_path, tiny_cfg):
     from recon.models import load_model, save_model
     from recon.unrolled import ModelConfig, UnrolledHQS
     init = UnrolledHQS(ModelConfig(iterations=2, features=8))
     with torch.no_grad():
         init.mu.copy_(torch.tensor([1e-4, 1e4]))     # as a warm start from an unprojected run
     save_model(tmp_path / "init", init)
-    assert main(["train", str(_cfg(tmp_path, "m", steps=2)), "--init", str(tmp_path / "init.safetensors"),
+    assert main(["train", str(tiny_cfg(tmp_path, "m", steps=2)), "--init", str(tmp_path / "init.safetensors"),
                  "--no-progress"]) == 0
     mu = load_model(tmp_path / "m" / "model.safetensors").mu.detach()
     assert bool(((mu >= 1e-2) & (mu <= 1e2)).all()), mu
 
 
-def test_refuses_to_overwrite_and_reports_bad_config(tmp_path, capsys):
-    cfg = _cfg(tmp_path, "c", steps=1)
+def test_a_warm_start_records_what_it_started_from(tmp_path, monkeypatch, tiny_run_config, capsys):
+    from recon.models import model_card
+    from recon.train import read_lineage
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "runs").mkdir()
+    assert main(["train", str(tiny_run_config(tmp_path / "a.toml", "runs/a", steps=2)), "--no-progress"]) == 0
+    assert read_lineage(tmp_path / "runs" / "a") is None                # begun from scratch
+    cfg = tiny_run_config(tmp_path / "w.toml", "runs/w", steps=2)
+    assert main(["train", str(cfg), "--init", "runs/a/model.safetensors", "--no-progress"]) == 0
+    lineage = read_lineage(tmp_path / "runs" / "w")
+    assert lineage["parent"] == "a" and lineage["step"] == 2 and lineage["restart"] is True
+    assert lineage["hours"] == model_card("runs/a/model.safetensors")["hours"]
+    # --init with --resume would silently lose one of the two: refused
+    assert main(["train", str(cfg), "--init", "runs/a/model.safetensors", "--resume", "--no-progress"]) == 2
+    assert "drop one" in capsys.readouterr().err
+
+
+def test_refuses_to_overwrite_and_reports_bad_config(tmp_path, capsys, tiny_cfg):
+    cfg = tiny_cfg(tmp_path, "c", steps=1)
     assert main(["train", str(cfg), "--no-progress"]) == 0
     assert main(["train", str(cfg), "--no-progress"]) == 2
     assert "pass --resume" in capsys.readouterr().err
@@ -119,8 +118,8 @@ def _free_port():
         return s.getsockname()[1]
 
 
-def test_two_process_data_parallel_ends_with_identical_weights(tmp_path):
-    cfg = _cfg(tmp_path, "ddp", steps=3)
+def test_two_process_data_parallel_ends_with_identical_weights(tmp_path, tiny_cfg):
+    cfg = tiny_cfg(tmp_path, "ddp", steps=3)
     env = dict(os.environ, OMP_NUM_THREADS="1")
     cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_addr", "127.0.0.1",
            "--master_port", str(_free_port()), "-m", "lfcam", "train", str(cfg), "--no-progress"]
@@ -137,12 +136,12 @@ def test_two_process_data_parallel_ends_with_identical_weights(tmp_path):
     assert any(not torch.equal(init[k], w0[k]) for k in w0)
 
 
-def test_sigterm_leaves_a_checkpoint(tmp_path):
+def test_sigterm_leaves_a_checkpoint(tmp_path, tiny_cfg):
     """A run stopped by SIGTERM (kill, timeout, a scheduler) saves where it was."""
     import signal
     import time
 
-    cfg = _cfg(tmp_path, "t", steps=100000)
+    cfg = tiny_cfg(tmp_path, "t", steps=100000)
     env = dict(os.environ, OMP_NUM_THREADS="1")
     p = subprocess.Popen([sys.executable, "-m", "lfcam", "train", str(cfg), "--no-progress",
                           "--set", "run.ckpt_every=100000", "--set", "run.val_every=100000"],
@@ -169,11 +168,11 @@ def test_ccm_and_noise_lists_are_validated(tmp_path):
         load_config(None, ['data.noise=["none", "loud"]'])
 
 
-def test_checkpoint_keeps_the_optimiser_state_in_one_named_file_beside_it(tmp_path, capsys):
+def test_checkpoint_keeps_the_optimiser_state_in_one_named_file_beside_it(tmp_path, capsys, tiny_cfg):
     from recon.train import load_checkpoint, save_checkpoint
     from recon.unrolled import ModelConfig, UnrolledHQS
 
-    assert main(["train", str(_cfg(tmp_path, "c")), "--no-progress"]) == 0
+    assert main(["train", str(tiny_cfg(tmp_path, "c")), "--no-progress"]) == 0
     out = tmp_path / "c"
     assert sorted(p.name for p in out.glob("optimizer.*")) == ["optimizer.4.safetensors"]   # older removed
     # the single-file format of earlier checkpoints still resumes to the same state
@@ -196,18 +195,18 @@ def test_checkpoint_keeps_the_optimiser_state_in_one_named_file_beside_it(tmp_pa
     save_checkpoint(old, model2, opt2, state)                  # re-saved in the two-file form
     assert (old.parent / "optimizer.4.safetensors").is_file()
     (out / "optimizer.4.safetensors").unlink()
-    assert main(["train", str(_cfg(tmp_path, "c", steps=6)), "--resume", "--no-progress"]) != 0
+    assert main(["train", str(tiny_cfg(tmp_path, "c", steps=6)), "--resume", "--no-progress"]) != 0
     assert "optimizer.4.safetensors is missing" in capsys.readouterr().err
 
 
-def test_best_weights_are_those_of_the_highest_validation(tmp_path):
+def test_best_weights_are_those_of_the_highest_validation(tmp_path, tiny_cfg):
     import json
 
     import numpy as np
 
     from recon.models import load_model
     from recon.train import Validator
-    assert main(["train", str(_cfg(tmp_path, "a", steps=8)), "--set", "run.val_every=1",
+    assert main(["train", str(tiny_cfg(tmp_path, "a", steps=8)), "--set", "run.val_every=1",
                  "--no-progress"]) == 0
     rows = [r.split(",") for r in (tmp_path / "a" / "log.csv").read_text().splitlines()[1:]]
     vals = {int(r[0]): float(r[4]) for r in rows if r[4]}
@@ -223,7 +222,7 @@ def test_best_weights_are_those_of_the_highest_validation(tmp_path):
     # a resumed run keeps the best unless it beats it
     (tmp_path / "a" / "best.json").write_text(json.dumps(dict(json.loads((tmp_path / "a" / "best.json").read_text()),
                                                                card=dict(card, val_psnr=99.0))))
-    assert main(["train", str(_cfg(tmp_path, "a", steps=10)), "--set", "run.val_every=1", "--resume",
+    assert main(["train", str(tiny_cfg(tmp_path, "a", steps=10)), "--set", "run.val_every=1", "--resume",
                  "--no-progress"]) == 0
     assert json.loads((tmp_path / "a" / "best.json").read_text())["card"]["steps"] == best_step
 
@@ -241,7 +240,7 @@ def test_validator_can_leave_the_frame_out():
     assert v(model, "cpu", crop=1) != pytest.approx(v(model, "cpu"), abs=1e-3)
 
 
-def test_bf16_training_follows_fp32_and_resumes_exactly(tmp_path):
+def test_bf16_training_follows_fp32_and_resumes_exactly(tmp_path, tiny_cfg):
     """Autocast to bfloat16 changes the arithmetic of the convolutions, not what is learned: the
     losses track the fp32 run's closely, yet differ, and a resumed bf16 run is bit-exact."""
     def losses(out):
@@ -249,10 +248,10 @@ def test_bf16_training_follows_fp32_and_resumes_exactly(tmp_path):
         return [float(r[2]) for r in rows]
 
     bf16 = ["--set", "run.precision='bf16'", "--no-progress"]
-    assert main(["train", str(_cfg(tmp_path, "fp32")), "--no-progress"]) == 0
-    assert main(["train", str(_cfg(tmp_path, "bf")), *bf16]) == 0
-    assert main(["train", str(_cfg(tmp_path, "bf2")), "--steps", "2", *bf16]) == 0
-    assert main(["train", str(_cfg(tmp_path, "bf2")), "--resume", *bf16]) == 0
+    assert main(["train", str(tiny_cfg(tmp_path, "fp32")), "--no-progress"]) == 0
+    assert main(["train", str(tiny_cfg(tmp_path, "bf")), *bf16]) == 0
+    assert main(["train", str(tiny_cfg(tmp_path, "bf2")), "--steps", "2", *bf16]) == 0
+    assert main(["train", str(tiny_cfg(tmp_path, "bf2")), "--resume", *bf16]) == 0
     a, b = losses("fp32"), losses("bf")
     assert len(a) == len(b) >= 2
     assert a != b and max(abs(x - y) / x for x, y in zip(a, b)) < 0.02
@@ -261,6 +260,6 @@ def test_bf16_training_follows_fp32_and_resumes_exactly(tmp_path):
     assert all(v.dtype == torch.float32 for v in wb.values())   # the weights stay fp32
 
 
-def test_unknown_precision_is_refused(tmp_path, capsys):
-    assert main(["train", str(_cfg(tmp_path, "p")), "--set", "run.precision='fp8'", "--no-progress"]) != 0
+def test_unknown_precision_is_refused(tmp_path, capsys, tiny_cfg):
+    assert main(["train", str(tiny_cfg(tmp_path, "p")), "--set", "run.precision='fp8'", "--no-progress"]) != 0
     assert "run.precision must be one of fp32, bf16" in capsys.readouterr().err

@@ -1,0 +1,34 @@
+import sys
+from pathlib import Path
+
+from recon.train import record_lineage
+
+ROOT = Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(ROOT / "scripts"))
+from ship_models import RECIPES, lineage  # noqa: E402
+
+
+def _run(runs, name, parent=None, step=0, hours=0.0, restart=False):
+    (runs / name).mkdir(parents=True)
+    if parent:
+        record_lineage(runs / name, parent, step, hours, restart)
+
+
+def test_a_card_history_follows_forks_and_warm_starts_back_to_scratch(tmp_path):
+    _run(tmp_path, "base")                                               # from scratch
+    _run(tmp_path, "mid", "base", 100, 0.5, restart=True)                # warm-started from base at 100
+    _run(tmp_path, "wide", "mid", 300, 1.25, restart=True)               # grown from mid at its step 300
+    _run(tmp_path, "fork", "wide", 40, 0.1)                              # forked from wide at 40
+    assert lineage("base", tmp_path) is None
+    text = lineage("fork", tmp_path)
+    assert text.startswith("base to step 100 (0.50 h), then mid to step 300 (1.25 h), then wide to step 40, "
+                           "then fork;")
+    # steps count from the latest warm start; what came before it is summed
+    assert text.endswith("count from the start of wide, which followed 1.75 h of earlier training")
+
+
+def test_a_fork_of_a_scratch_run_has_no_offset_and_uses_the_recipes(tmp_path):
+    _run(tmp_path, "cf-hqs-n23")
+    _run(tmp_path, "cf-hqs-n3-anneal", "cf-hqs-n23", 11128, 5.2)
+    assert lineage("cf-hqs-n3-anneal", tmp_path) == (
+        f"{RECIPES['cf-hqs-n23']} to step 11128, then {RECIPES['cf-hqs-n3-anneal']}")
