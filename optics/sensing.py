@@ -214,6 +214,19 @@ class SensingOperator:
             v[..., s:e].scatter_(2, index, vb[:, :, None])
         return V
 
+    def project_onto_shots(self, L: torch.Tensor, I: torch.Tensor, steps: int, mu: float = 1e-4) -> torch.Tensor:
+        """Alternating projections (POCS) onto ``{L : ΨL = I}`` and the box ``[0, 1]``, ``steps`` times.
+
+        The first projection is the data step with μ → 0 (μ = 1e-4 keeps pixels whose ψ rows are
+        nearly dependent well-posed); the second a clamp. For noiseless shots the result explains
+        them and is a valid light field, and it is no farther from any such light field than ``L``
+        (the POCS property). With noisy shots it fits the noise: leave it off there.
+        ``L [B, C, H, W]``, ``I [B, N, H, W]``.
+        """
+        for _ in range(steps):
+            L = self.data_step(L, I, mu).clamp(0, 1)
+        return L
+
     def data_step_eq34(self, V: torch.Tensor, I: torch.Tensor, mu) -> torch.Tensor:
         """Eq. 34 as written: ``Z = ΨᵀI/μ + V``, ``L = Z − Ψᵀ(G + μI)⁻¹ΨZ`` (kept for comparison)."""
         Z = self.A_adjoint(I) / _as_mu(mu, V) + V

@@ -1,7 +1,8 @@
 """Unrolled half-quadratic splitting (Eqs. 27–35): CF-HQS and SS-HQS.
 
 ``V_0 = 0``; for k = 1..K: ``L_k = data step(V_{k−1})`` (closed form, Eq. 31 via Eq. 33, or a
-single gradient step, Eq. 30), ``V_k = Prox_k(L_k)``; output ``clip(V_K, 0, 1)``.
+single gradient step, Eq. 30), ``V_k = Prox_k(L_k)``; output ``clip(V_K, 0, 1)``, or, with
+``consistency_steps``, V_K projected onto the shots and [0, 1] (for noiseless shots).
 Weights are not shared across iterations. μ_k is learned (init 1, clamped to [1e-2, 1e2]);
 SS-HQS also learns its step size δ_k (init 0.05).
 """
@@ -33,6 +34,9 @@ class ModelConfig:
     mu_init: float = 1.0
     prox_delta_init: float = 0.1
     step_init: float = 0.05            # SS-HQS gradient step δ_k
+    # after the last iteration, this many alternating projections onto the shots and [0, 1]
+    # (SensingOperator.project_onto_shots): for noiseless shots only; no parameters
+    consistency_steps: int = 0
     extra: dict = field(default_factory=dict)   # free-form (training N, notes)
 
     @property
@@ -107,6 +111,8 @@ class UnrolledHQS(nn.Module):
             else:
                 L = op.gradient_step(L, V, I, mus[k], self.step[k])
             V = prox(L)
+        if self.config.consistency_steps:
+            return op.project_onto_shots(V, I, self.config.consistency_steps)
         return V.clamp(0, 1) if clip else V
 
     def flops_per_pixel(self, size: int = 32) -> float:

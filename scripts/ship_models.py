@@ -36,6 +36,9 @@ SHIPS = [  # shipped name, run, N it is validated at, weights file of the run ("
     ("cf-hqs-n3-noiseless", "cf-hqs-n3-anneal3", 3, "best"),
     ("ss-hqs-n1", "ss-hqs-n1", 1, "model"),
 ]
+# models for noiseless shots end with this many projections onto the shots and [0, 1]
+# (ModelConfig.consistency_steps; +0.03 dB on Begonia and on training light fields at N = 2, 3)
+CONSISTENCY_STEPS = {"cf-hqs-n2-noiseless": 5, "cf-hqs-n3-noiseless": 5}
 
 
 # what each run trained on / with, as it reads in a lineage
@@ -109,8 +112,12 @@ def main():
         model = load_model(weights)
         meta = json.loads(weights.with_suffix(".json").read_text())
         card = meta["card"]
-        t = time.time()
         validator = Validator(a.val, n, 0, tuple(model.config.views), card.get("cfa", "RGGB"))
+        steps = CONSISTENCY_STEPS.get(name, 0)
+        if steps:
+            val_unprojected = psnr(validator.reconstruct(model, "cpu"), validator.truth)
+            model.config.consistency_steps = meta["config"]["consistency_steps"] = steps
+        t = time.time()
         rec = validator.reconstruct(model, "cpu")
         val_s = time.time() - t
         val, val_inner = psnr(rec, validator.truth), psnr(rec, validator.truth, crop=1)
@@ -128,6 +135,8 @@ def main():
         bf16_note = ("; this run's training forward passes in bf16 on the CPU's AMX (`run.precision`)"
                      if run_cfg["run"].get("precision", "fp32") == "bf16" else "")
         lr = f"lr {optim['lr']:g}" + "".join(f", × {optim['decay']:g} from step {k}" for k in optim["decay_at"])
+        consistency_row = (f"| output | projected {steps} times onto the shots and [0, 1] (`consistency_steps`, "
+                           f"for noiseless shots): {val_unprojected:.2f} dB on Begonia without |\n") if steps else ""
         curve = "\n".join(f"| {r['step']} | {float(r['hours']):.2f} | {float(r['val_psnr']):.2f} |" for r in vals)
         (Path("docs/models") / f"{name}.md").write_text(f"""# Model card: {name}
 
@@ -142,7 +151,7 @@ def main():
 | wall time | {card.get('hours'):.2f} h of training |
 | hardware | one CPU thread ({platform.processor() or platform.machine()}), sharing a 2-core machine{bf16_note} |
 | recipe | configs/{run}.toml (L1, Adam β = (0.9, 0.98), ε = 1e-5, gradient values clipped to ±1, {lr}) |
-{WARNINGS.get(name, '')}| **validation PSNR** | **{val:.2f} dB** on Begonia (whole 5×5 light field, no crop, noiseless, independent ψ seed 0, N = {n}) |
+{WARNINGS.get(name, '')}{consistency_row}| **validation PSNR** | **{val:.2f} dB** on Begonia (whole 5×5 light field, no crop, noiseless, independent ψ seed 0, N = {n}) |
 | without Begonia's 1-px frame | {val_inner:.2f} dB (a decoding artefact: first and last columns dark or dark on every other row; see docs/training.md) |
 
 Measured by `scripts/ship_models.py` ({val_s:.0f} s); rerun with `lfcam train configs/{run}.toml --resume`

@@ -170,3 +170,20 @@ def test_overwrite_reuses_V_only_at_inference():
     assert torch.equal(Vg.detach(), V0) and torch.allclose(L3.detach(), L, rtol=1e-12, atol=1e-13)
     L3.sum().backward()
     assert Vg.grad is not None and torch.isfinite(Vg.grad).all()
+
+
+@pytest.mark.parametrize("N", [1, 3])
+def test_projection_onto_the_shots_approaches_every_consistent_light_field(N):
+    op, g = _op(N)
+    truth = torch.rand(1, 75, 6, 7, generator=g, dtype=torch.float64)      # inside [0, 1]
+    I = op.A(truth)
+    L = (truth + 0.3 * torch.randn(truth.shape, generator=g, dtype=torch.float64)).clamp(0, 1)
+    dist, res = [(L - truth).norm()], [(op.A(L) - I).norm()]
+    for _ in range(5):
+        L = op.project_onto_shots(L, I, 1, mu=1e-9)
+        dist.append((L - truth).norm())
+        res.append((op.A(L) - I).norm())
+    assert L.min() >= 0 and L.max() <= 1
+    # POCS: never farther from a light field in both sets, and the shots explained far better
+    assert all(b <= a * (1 + 1e-9) for a, b in zip(dist, dist[1:])), dist
+    assert dist[-1] < dist[0] and res[-1] < 0.1 * res[0], res

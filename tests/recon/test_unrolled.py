@@ -149,3 +149,22 @@ def test_widening_refuses_models_that_differ_in_more_than_width():
     with pytest.raises(ValueError, match="separable4d"):
         copy_widened(UnrolledHQS(ModelConfig(iterations=1, prior="separable4d", features=2, layers=2)),
                      UnrolledHQS(ModelConfig(iterations=1, prior="separable4d", features=3, layers=2)))
+
+
+def test_consistency_steps_make_the_output_explain_the_shots():
+    shots, psi, _ = _batch(N=3)
+    torch.manual_seed(0)
+    m = UnrolledHQS(ModelConfig(iterations=2, features=8))
+    projected = UnrolledHQS(ModelConfig(iterations=2, features=8, consistency_steps=3))
+    projected.load_state_dict(m.state_dict())        # parameter-free: the same weights fit
+    with torch.no_grad():
+        plain, out = m(shots, psi), projected(shots, psi)
+    residual = lambda x: (torch.einsum("bnchw,bchw->bnhw", psi, x) - shots).norm()
+    assert out.min() >= 0 and out.max() <= 1
+    assert residual(out) < 0.05 * residual(plain)
+    # recorded in the model's config; configs from before the setting load without it
+    cfg = ModelConfig.from_json(projected.config.to_json())
+    assert cfg.consistency_steps == 3
+    old = m.config.to_json()
+    del old["consistency_steps"]
+    assert ModelConfig.from_json(old).consistency_steps == 0
