@@ -59,6 +59,9 @@ RECIPES = {
     "cf-hqs-n3-anneal3": "N = 3 only at lr 1e-4 (bf16)",
     "cf-hqs-n2-anneal3": "N = 2 only at lr 1e-4 (bf16)",
     "cf-hqs-n3-f128-anneal": "N = 3 only at lr 1e-4 (bf16)",
+    "cf-hqs-n3-f128": "N = 3 only at lr 1e-3, 1e-4 from step 4800 (bf16)",
+    "cf-hqs-n3-f128-dc": ("the same with the output projected 5 times onto the shots and [0, 1] in training "
+                          "(`model.consistency_steps`)"),
 }
 
 
@@ -86,8 +89,8 @@ def lineage(run: str, runs: Path = Path("runs")) -> str | None:
 # card rows for models with a known limit
 WARNINGS = {
     n: ("| limits | trained noiseless on independent ψ only: with interpolated-model ψ and sensor noise it "
-        "collapses (12.2 dB against 28.4 for cf-hqs-n3 on a 128×128 Begonia crop at N = 3, "
-        "docs/results/robustness_n3_2026-12-16_session5.txt); use it for "
+        "collapses (11.6 dB against 28.4 for cf-hqs-n3 on a 128×128 Begonia crop at N = 3, "
+        "docs/results/robustness_n3_2026-12-16_session6.txt); use it for "
         "simulations and low-noise captures, cf-hqs-nN otherwise |\n")
     for n in ("cf-hqs-n2-noiseless", "cf-hqs-n3-noiseless")
 }
