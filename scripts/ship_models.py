@@ -32,6 +32,9 @@ SHIPS = [  # shipped name, run, N it is validated at, weights file of the run ("
     ("cf-hqs-n3", "cf-hqs-n3-robust-anneal", 3, "best"),
     # best on the noiseless independent-ψ protocol, but not for noisy interpolated ψ (docs/training.md)
     # N-specialist anneal forks of the (bf16) mainline, each at its best validation
+    # an N = 1 specialist of the noiseless N = 2, 3 mainline: its prior, trained 4× longer, transfers
+    # (+1.8 dB over cf-hqs-n1, whose own run had stalled at 25.2 dB), but not to interpolated ψ
+    ("cf-hqs-n1-noiseless", "cf-hqs-n1-from23", 1, "best"),
     ("cf-hqs-n2-noiseless", "cf-hqs-n2-anneal3", 2, "best"),
     ("cf-hqs-n3-noiseless", "cf-hqs-n3-anneal3", 3, "best"),
     ("ss-hqs-n1", "ss-hqs-n1", 1, "model"),
@@ -59,6 +62,8 @@ RECIPES = {
     "cf-hqs-n3-anneal3": "N = 3 only at lr 1e-4 (bf16)",
     "cf-hqs-n2-anneal3": "N = 2 only at lr 1e-4 (bf16)",
     "cf-hqs-n3-f128-anneal": "N = 3 only at lr 1e-4 (bf16)",
+    "cf-hqs-n1-from23": "N = 1 only at lr 1e-3, 1e-4 from step 17711 (bf16)",
+    "cf-hqs-n1-anneal4": "N = 1 only at lr 1e-4 (bf16)",
     "cf-hqs-n3-f128": "N = 3 only at lr 1e-3, 1e-4 from step 4800 (bf16)",
     "cf-hqs-n3-f128-dc": ("the same with the output projected 5 times onto the shots and [0, 1] in training "
                           "(`model.consistency_steps`)"),
@@ -87,13 +92,17 @@ def lineage(run: str, runs: Path = Path("runs")) -> str | None:
 
 
 # card rows for models with a known limit
+_NOISELESS_ONLY = ("| limits | trained noiseless on independent ψ only: {}; use it for simulations and "
+                   "low-noise captures, cf-hqs-nN otherwise |\n")
 WARNINGS = {
-    n: ("| limits | trained noiseless on independent ψ only: with interpolated-model ψ and sensor noise it "
-        "collapses (11.6 dB against 28.4 for cf-hqs-n3 on a 128×128 Begonia crop at N = 3, "
-        "docs/results/robustness_n3_2026-12-16_session6.txt); use it for "
-        "simulations and low-noise captures, cf-hqs-nN otherwise |\n")
-    for n in ("cf-hqs-n2-noiseless", "cf-hqs-n3-noiseless")
+    name: _NOISELESS_ONLY.format(
+        "with interpolated-model ψ and sensor noise it collapses (11.6 dB against 28.4 for cf-hqs-n3 on a "
+        "128×128 Begonia crop at N = 3, docs/results/robustness_n3_2026-12-16_session6.txt)")
+    for name in ("cf-hqs-n2-noiseless", "cf-hqs-n3-noiseless")
 }
+WARNINGS["cf-hqs-n1-noiseless"] = _NOISELESS_ONLY.format(
+    "with interpolated-model ψ it collapses even without noise (13.0 dB against 28.1 for cf-hqs-n1 on a "
+    "128×128 Begonia crop, docs/results/robustness_n1_2026-12-16_session6.txt)")
 
 
 def main():
