@@ -31,9 +31,9 @@ SHIPS = [  # shipped name, run, N it is validated at, weights file of the run ("
     # (an N = 2 specialist of it, cf-hqs-n2-robust-anneal, lost 0.6 dB on interpolated ψ: not shipped)
     ("cf-hqs-n3", "cf-hqs-n3-robust-anneal", 3, "best"),
     # best on the noiseless independent-ψ protocol, but not for noisy interpolated ψ (docs/training.md)
-    # N-specialist anneal forks of the (bf16) mainline, each at its best validation
-    # an N = 1 specialist of the noiseless N = 2, 3 mainline: its prior, trained 4× longer, transfers
-    # (+1.8 dB over cf-hqs-n1, whose own run had stalled at 25.2 dB), but not to interpolated ψ
+    # N-specialist forks of the (bf16) noiseless N = 2, 3 mainline, each at its best validation. For
+    # N = 1 its prior, trained 4× longer, transfers (+2 dB over cf-hqs-n1, whose own run had stalled
+    # at 25.2 dB), but not to interpolated ψ
     ("cf-hqs-n1-noiseless", "cf-hqs-n1-from23", 1, "best"),
     ("cf-hqs-n2-noiseless", "cf-hqs-n2-anneal3", 2, "best"),
     ("cf-hqs-n3-noiseless", "cf-hqs-n3-anneal3", 3, "best"),
