@@ -9,14 +9,14 @@ prior is only approximately equivariant. On the validation light field (noiseles
 
 * the PSNR behind each Bayer phase (the shipped models were trained behind RGGB);
 * the PSNR of each of the 8 flips/transposes (transform, reconstruct, transform back);
-* the PSNR of their average.
+* the PSNR of the self-ensembles of 2, 4 and 8 of them (`lfcam reconstruct --self-ensemble`),
+  each also without the light field's outer 1-pixel frame.
 
     .venv/bin/python benchmarks/equivariance.py --model cf-hqs-n1 --shots 1
 """
 from __future__ import annotations
 
 import argparse
-import itertools
 import time
 
 import torch
@@ -24,44 +24,21 @@ import torch
 from optics.cfa import BAYER_PHASES
 from recon.methods import make_method
 from recon.metrics import psnr
+from recon.symmetry import ENSEMBLE_SIZES, SYMMETRIES, transform_channels, transform_shots
 from recon.tiling import reconstruct_tiled
 from recon.train import Validator
 
-# (flip columns, flip rows, transpose): the dihedral group of the square, identity first
-TRANSFORMS = tuple(itertools.product((False, True), repeat=3))
-
-
-def transform(x: torch.Tensor, g: tuple[bool, bool, bool], views: tuple[int, int] | None,
-              inverse: bool = False) -> torch.Tensor:
-    """Apply ``g`` (or its inverse) to ``x [..., h, w]``; with ``views``, ``x`` is channel-first
-    ``[..., U·V·3, h, w]`` and the view axes move with the spatial ones."""
-    flip_cols, flip_rows, transpose = g
-    if views:
-        x = x.reshape(*x.shape[:-3], *views, 3, *x.shape[-2:])     # [..., U, V, 3, h, w]
-        cols, rows = (-1, -4), (-2, -5)
-    else:
-        cols, rows = (-1,), (-2,)
-    steps = ["t", "f"] if inverse else ["f", "t"]
-    for s in steps:
-        if s == "f":
-            dims = (cols if flip_cols else ()) + (rows if flip_rows else ())
-            x = x.flip(dims) if dims else x
-        elif transpose:
-            x = x.transpose(-1, -2)
-            x = x.transpose(-4, -5) if views else x
-    return x.reshape(*x.shape[:-5], -1, *x.shape[-2:]) if views else x
-
-
 class Transformed:
-    """``method`` run on the transformed problem, its output transformed back."""
+    """``method`` run on the problem transformed by ``g``, its output transformed back."""
 
     def __init__(self, method, g, views):
-        self.method, self.g, self.views, self.margin = method, g, views, method.margin
+        self.method, self.g, self.views = method, g, views
+        self.margin = method.margin + 2     # a flip moves the phase of the Bayer pattern and of the tiles
 
     def __call__(self, shots, psi):
-        r = self.method(transform(shots, self.g, None).contiguous(),
-                        transform(psi, self.g, self.views).contiguous())
-        return transform(r, self.g, self.views, inverse=True)
+        r = self.method(transform_shots(shots, self.g).contiguous(),
+                        transform_channels(psi, self.g, self.views).contiguous())
+        return transform_channels(r, self.g, self.views, inverse=True)
 
 
 def main() -> None:
@@ -84,14 +61,18 @@ def main() -> None:
         val = Validator(a.val, a.shots, 0, views, phase)
         print(f"Bayer {phase}: {psnr(run(method, val), val.truth):.2f} dB ({time.time() - t:.0f} s)", flush=True)
     val = Validator(a.val, a.shots, 0, views, "RGGB")
-    total = None
-    for g in TRANSFORMS:
+    method.model.config.self_ensemble = 1
+    for g in SYMMETRIES:
         rec = run(Transformed(method, g, views), val)
-        total = rec if total is None else total + rec
-        label = ", ".join(n for n, on in zip(("flip columns", "flip rows", "transpose"), g) if on) or "identity"
-        print(f"{label:<34s} {psnr(rec, val.truth):.2f} dB", flush=True)
-    print(f"{'mean of the 8 (self-ensemble)':<34s} {psnr(total / len(TRANSFORMS), val.truth):.2f} dB")
-
+        label = ", ".join(n for n, on in zip(("flip rows", "flip columns", "transpose"), g) if on) or "identity"
+        print(f"{label:<34s} {psnr(rec, val.truth):.2f} dB ({psnr(rec, val.truth, 1):.2f} without the frame)",
+              flush=True)
+    # the product's self-ensemble (recon.symmetry: flips of even axes keep the Bayer phase)
+    for k in ENSEMBLE_SIZES[1:]:
+        method.model.config.self_ensemble = k
+        rec = run(method, val)
+        print(f"{f'self-ensemble of {k}':<34s} {psnr(rec, val.truth):.2f} dB "
+              f"({psnr(rec, val.truth, 1):.2f} without the frame)", flush=True)
 
 if __name__ == "__main__":
     main()

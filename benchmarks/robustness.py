@@ -2,10 +2,12 @@
 
     .venv/bin/python benchmarks/robustness.py [--lightfield ../shared/data/lightfields/val/Begonia]
         [--crop 128] [--shots 3] [--models cf-hqs-n3 runs/cf-hqs-n23/model.safetensors] [--tv]
+        [--self-ensemble 1 2]
 
 For each CCM model (independent, interpolated, pinhole) and noise level (none, low), simulates N
 shots of a central crop of the light field with `lfcam simulate`, reconstructs with each model
-(and HQS-TV with --tv) with `lfcam reconstruct` using the true ψ, and prints the PSNR that
+(each at every --self-ensemble size given; by default at its own setting, and HQS-TV with
+--tv) with `lfcam reconstruct` using the true ψ, and prints the PSNR that
 `lfcam evaluate` reports. Everything goes through the CLI, as a user would run it.
 """
 from __future__ import annotations
@@ -33,13 +35,17 @@ def main():
     ap.add_argument("--tv", action="store_true", help="also HQS-TV (slow)")
     ap.add_argument("--ccm", nargs="+", default=["independent", "interpolated", "pinhole"])
     ap.add_argument("--noise", nargs="+", default=["none", "low"])
+    ap.add_argument("--self-ensemble", nargs="+", type=int, default=[],
+                    help="run each model at each of these self-ensemble sizes (default: the model's own)")
     a = ap.parse_args()
 
     import numpy as np
 
     from lfio.lightfield import load, save_npz
 
-    methods = [("--model", m) for m in a.models] + ([("--method", "hqs-tv")] if a.tv else [])
+    sizes = a.self_ensemble or [None]
+    methods = [(["--model", m] + (["--self-ensemble", str(k)] if k else []), m + (f" x{k}" if k else ""))
+               for m in a.models for k in sizes] + ([(["--method", "hqs-tv"], "hqs-tv")] if a.tv else [])
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         lf, _ = load(a.lightfield)
@@ -54,10 +60,10 @@ def main():
                 lfcam("simulate", str(tmp / "lf.npz"), "--shots", str(a.shots), "--ccm", ccm,
                       "--noise", noise, "--out", str(s))
                 row = []
-                for k, (flag, m) in enumerate(methods):
+                for k, (flags, _) in enumerate(methods):
                     r = tmp / f"r_{ccm}_{noise}_{k}"
                     lfcam("reconstruct", str(s), "--calibration", str(s / "truth/calibration.npz"),
-                          flag, m, "--out", str(r))
+                          *flags, "--out", str(r))
                     res = json.loads(lfcam("evaluate", str(r), str(s / "truth/lightfield.npz"), "--json"))
                     row.append(res["psnr"])
                 print(f"{ccm:<13} {noise:<6} " + " ".join(f"{v:>28.2f}" for v in row), flush=True)

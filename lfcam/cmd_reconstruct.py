@@ -26,6 +26,10 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--model", metavar="NAME_OR_PATH",
                    help="weights for cf-hqs/ss-hqs: a shipped model name or a .safetensors path "
                         "(default: the shipped model for the session's N)")
+    p.add_argument("--self-ensemble", type=int, choices=(1, 2, 4, 8), metavar="{1,2,4,8}",
+                   help="average cf-hqs/ss-hqs over this many flips/transposes of the problem: better "
+                        "quality for that many times the time (default: the model's own setting, "
+                        "given in its card)")
     p.add_argument("--device", default="cpu", help="cpu or cuda (default cpu)")
     p.add_argument("--tile", type=int, default=0,
                    help="tile core size in pixels, even (memory vs speed); default 0 = the whole image up to "
@@ -52,7 +56,7 @@ def run(a: argparse.Namespace) -> int:
     views = tuple(inputs.psi.shape[1:3])
     t = time.perf_counter()
     try:
-        method = make_method(a.method, N, a.model, a.device, views)
+        method = make_method(a.method, N, a.model, a.device, views, a.self_ensemble)
     except ModelError as e:
         raise UserError(str(e)) from None
     times["load method"] = time.perf_counter() - t
@@ -70,6 +74,8 @@ def run(a: argparse.Namespace) -> int:
     bar.close()
     times["reconstruct"] = time.perf_counter() - t
     meta = dict(inputs.meta, method=method.name, model=getattr(method, "name", a.method))
+    if hasattr(method, "model"):
+        meta["self_ensemble"] = method.model.config.self_ensemble
     times.update(pipeline.write_outputs(a.out, lf, meta))
     H, W = lf.shape[2:4]
     print(f"reconstructed {views[0]}x{views[1]} views of {W}x{H} from N = {N} shot(s) with {method.name}")

@@ -9,6 +9,7 @@ import torch
 
 from recon.baselines import HQSTV, MinNorm
 from recon.models import ModelError, default_model_name, load_model, model_card as net_card, shipped_models
+from recon.symmetry import ENSEMBLE_SIZES
 
 LEARNED = ("cf-hqs", "ss-hqs")
 CLASSICAL = ("min-norm", "hqs-tv")
@@ -19,7 +20,10 @@ class LearnedMethod:
     def __init__(self, model, name: str):
         self.model = model
         self.name = name
-        self.margin = model.receptive_radius
+
+    @property
+    def margin(self) -> int:
+        return self.model.receptive_radius     # follows changes of the model's settings
 
     def __call__(self, shots: torch.Tensor, psi: torch.Tensor) -> torch.Tensor:
         with torch.no_grad():
@@ -27,10 +31,14 @@ class LearnedMethod:
 
 
 def make_method(method: str, n_shots: int, model: str | None = None, device: str = "cpu",
-                views: tuple[int, int] = (5, 5)):
-    """Build a method; learned ones load ``model`` or the shipped model for ``n_shots``."""
+                views: tuple[int, int] = (5, 5), self_ensemble: int | None = None):
+    """Build a method; learned ones load ``model`` or the shipped model for ``n_shots``.
+
+    ``self_ensemble`` (1, 2, 4 or 8) overrides the model's own setting (recon.symmetry)."""
     if method not in METHODS:
         raise ModelError(f"unknown method {method!r}; expected one of {', '.join(METHODS)}")
+    if self_ensemble is not None and method in CLASSICAL:
+        raise ModelError(f"--self-ensemble applies to the learned methods ({', '.join(LEARNED)}), not {method}")
     if method == "min-norm":
         return MinNorm()
     if method == "hqs-tv":
@@ -50,4 +58,8 @@ def make_method(method: str, n_shots: int, model: str | None = None, device: str
         raise ModelError(f"model {name} is a {net.config.method} model, not {method}")
     if tuple(net.config.views) != tuple(views):
         raise ModelError(f"model {name} reconstructs {net.config.views} views, the calibration has {views}")
+    if self_ensemble is not None:
+        if self_ensemble not in ENSEMBLE_SIZES:
+            raise ModelError(f"self-ensemble size must be one of {ENSEMBLE_SIZES}, not {self_ensemble}")
+        net.config.self_ensemble = self_ensemble
     return LearnedMethod(net, name)

@@ -50,6 +50,9 @@ class OptimConfig:
     grad_clip: float = 1.0            # gradient value clipping to [−c, c]
     decay_at: list[int] = field(default_factory=list)   # steps where lr is multiplied by decay
     decay: float = 0.1
+    # weight averaging: after every step w̄ ← ema·w̄ + (1 − ema)·w (0: off). Validation, best and
+    # the model file then hold w̄, which averages out the wander of the weights at a fixed lr
+    ema: float = 0.0
 
 
 PRECISIONS = ("fp32", "bf16")
@@ -165,6 +168,7 @@ def validate(cfg: TrainConfig) -> None:
         (d.patch >= 8 and d.batch >= 1, "data.patch must be >= 8 and data.batch >= 1"),
         (0.0 <= d.shear_max <= 4.0, "data.shear_max must be in [0, 4] pixels per view step"),
         (cfg.run.steps >= 1, "run.steps must be >= 1"),
+        (0.0 <= cfg.optim.ema < 1.0, f"optim.ema must be in [0, 1) (0: no weight averaging), not {cfg.optim.ema}"),
         (cfg.run.precision in PRECISIONS, f"run.precision must be one of {', '.join(PRECISIONS)}, not {cfg.run.precision!r}"),
     ]
     for ok, msg in checks:
@@ -190,8 +194,9 @@ def _unb64(s: str) -> torch.Tensor:
     return torch.from_numpy(np.frombuffer(base64.b64decode(s), dtype=np.uint8).copy())
 
 
-def save_checkpoint(path: Path, model: torch.nn.Module, opt: torch.optim.Optimizer, state: dict) -> None:
-    """Model weights + run state in ``path``; the optimiser state beside it in
+def save_checkpoint(path: Path, model: torch.nn.Module, opt: torch.optim.Optimizer, state: dict,
+                    average: torch.nn.Module | None = None) -> None:
+    """Model weights (and the averaged weights, if any) + run state in ``path``; the optimiser state beside it in
     ``optimizer.<step>.safetensors`` (two files stay under 20 MB each for a repository, and Adam's
     moments are twice the weights). The optimiser file is written first and named by ``path``'s
     metadata, so an interrupted save leaves the previous pair intact; older ones are then removed."""
@@ -202,6 +207,8 @@ def save_checkpoint(path: Path, model: torch.nn.Module, opt: torch.optim.Optimiz
     with atomic_path(path.parent / opt_name) as tmp:
         save_file(opt_tensors, str(tmp))
     tensors = {f"model.{k}": v.detach().contiguous().cpu() for k, v in model.state_dict().items()}
+    if average is not None:
+        tensors.update({f"average.{k}": v.detach().contiguous().cpu() for k, v in average.state_dict().items()})
     meta = {"state": json.dumps(state), "param_groups": json.dumps(osd["param_groups"]), "optimizer_file": opt_name}
     with atomic_path(path) as tmp:
         save_file(tensors, str(tmp), metadata=meta)
@@ -210,7 +217,10 @@ def save_checkpoint(path: Path, model: torch.nn.Module, opt: torch.optim.Optimiz
             old.unlink()
 
 
-def load_checkpoint(path: Path, model: torch.nn.Module, opt: torch.optim.Optimizer) -> dict:
+def load_checkpoint(path: Path, model: torch.nn.Module, opt: torch.optim.Optimizer,
+                    average: torch.nn.Module | None = None) -> dict:
+    """Restore ``model``, ``opt`` (and ``average``: from a checkpoint without averaged weights it
+    starts at the model's); returns the run state."""
     from safetensors import safe_open
 
     with safe_open(str(path), "pt") as f:
@@ -222,6 +232,9 @@ def load_checkpoint(path: Path, model: torch.nn.Module, opt: torch.optim.Optimiz
             raise ConfigError(f"{path}: its optimiser state {opt_path.name} is missing beside it")
         tensors.update(load_file(str(opt_path)))
     model.load_state_dict({k[6:]: v for k, v in tensors.items() if k.startswith("model.")})
+    if average is not None:
+        averaged = {k[8:]: v for k, v in tensors.items() if k.startswith("average.")}
+        average.load_state_dict(averaged or model.state_dict())
     osd = opt.state_dict()
     state: dict = {}
     for k, v in tensors.items():
@@ -266,6 +279,21 @@ class Validator:
 # ---------------------------------------------------------------------------------------------
 # training loop
 # ---------------------------------------------------------------------------------------------
+
+class WeightAverage:
+    """An exponential moving average of a model's weights (Polyak averaging): ``model`` is a
+    copy whose parameters follow ``w̄ ← decay·w̄ + (1 − decay)·w`` at every :meth:`update`."""
+
+    def __init__(self, source: torch.nn.Module, decay: float):
+        import copy
+        self.model = copy.deepcopy(source).requires_grad_(False)
+        self.decay = decay
+
+    @torch.no_grad()
+    def update(self, source: torch.nn.Module) -> None:
+        for a, w in zip(self.model.parameters(), source.parameters()):
+            a.lerp_(w, 1.0 - self.decay)
+
 
 def train_step(net: torch.nn.Module, model: UnrolledHQS, opt: torch.optim.Optimizer, sampler: PatchSampler,
                gen: torch.Generator, cfg: TrainConfig, n_shots: int, device: str) -> torch.Tensor:
@@ -375,11 +403,12 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, init: s
     opt = torch.optim.Adam(model.parameters(), lr=cfg.optim.lr, betas=cfg.optim.betas, eps=cfg.optim.eps)
     sampler = PatchSampler(cfg.data, seed=cfg.run.seed * 1000 + rank)
     gen = torch.Generator().manual_seed(cfg.run.seed * 1000 + rank + 1)
+    average = WeightAverage(model, cfg.optim.ema) if cfg.optim.ema else None
     state = {"step": 0, "hours": 0.0}
     if resume:
         if not ckpt.exists():
             raise ConfigError(f"--resume: no checkpoint at {ckpt}")
-        state = load_checkpoint(ckpt, model, opt)
+        state = load_checkpoint(ckpt, model, opt, average.model if average else None)
         if rank == 0:
             _truncate_log(log_path, state["step"])
         rngs = state["rng"][rank] if rank < len(state["rng"]) else state["rng"][0]
@@ -387,6 +416,10 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, init: s
         gen.set_state(_unb64(rngs["gen"]))
         torch.set_rng_state(_unb64(rngs["torch"]))
     model.project_()   # weights from before projection (checkpoints, --init) may hold μ beyond the clamp
+    if average:
+        average.model.project_()
+    # what is validated and written as best / model: the averaged weights if the run averages
+    shipped = average.model if average else model
     ddp = model
     if world > 1:
         ddp = torch.nn.parallel.DistributedDataParallel(model)
@@ -414,6 +447,8 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, init: s
                 g_["lr"] = lr
             n = shots_choices[int(torch.randint(len(shots_choices), (1,), generator=gen))]
             loss = train_step(ddp, model, opt, sampler, gen, cfg, n, device)
+            if average:
+                average.update(model)
             state["step"] = step + 1
             now = time.time()
             state["hours"] += (now - t_last) / 3600
@@ -428,12 +463,12 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, init: s
             s = state["step"]
             val_due = bool(cfg.run.val) and (s % cfg.run.val_every == 0 or s == cfg.run.steps)
             if validator and val_due:
-                v = validator(model, device)
+                v = validator(shipped, device)
                 val = f"{v:.3f}"
                 if bar:
                     bar.write(f"step {s}: validation PSNR {val} dB on {validator.name}")
                 if v > _best_val(out):
-                    save_model(out / "best", model, dict(_card(cfg, state), val_psnr=round(v, 3),
+                    save_model(out / "best", shipped, dict(_card(cfg, state), val_psnr=round(v, 3),
                                                          val_shots=cfg.run.val_shots, val=validator.name))
                 t_last = time.time()   # validation time is not training time
             if rank == 0 and (s % 10 == 0 or val):
@@ -441,11 +476,11 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, init: s
                     f.write(f"{s},{state['hours']:.5f},{np.mean(running):.6f},{lr:g},{val}\n")
                 running = []
             if s % cfg.run.ckpt_every == 0 or s == cfg.run.steps or val_due:   # same on every rank
-                _checkpoint(cfg, out, model, opt, state, sampler, gen, rank, world)
+                _checkpoint(cfg, out, model, opt, state, sampler, gen, rank, world, average)
     except KeyboardInterrupt:
         if bar:
             bar.write("interrupted: saving a checkpoint")
-        _checkpoint(cfg, out, model, opt, state, sampler, gen, rank, world)
+        _checkpoint(cfg, out, model, opt, state, sampler, gen, rank, world, average)
         raise
     finally:
         if bar:
@@ -510,7 +545,7 @@ def _truncate_log(log_path: Path, step: int) -> None:
             tmp.write_text("\n".join(keep) + "\n")
 
 
-def _checkpoint(cfg, out, model, opt, state, sampler, gen, rank, world):
+def _checkpoint(cfg, out, model, opt, state, sampler, gen, rank, world, average=None):
     rng = {"sampler": sampler.state(), "gen": _b64(gen.get_state()), "torch": _b64(torch.get_rng_state())}
     if world > 1:
         import torch.distributed as dist
@@ -522,8 +557,8 @@ def _checkpoint(cfg, out, model, opt, state, sampler, gen, rank, world):
     if rank != 0:
         return
     state = dict(state, rng=rngs)
-    save_checkpoint(out / "checkpoint.safetensors", model, opt, state)
-    save_model(out / "model", model, _card(cfg, state))
+    save_checkpoint(out / "checkpoint.safetensors", model, opt, state, average.model if average else None)
+    save_model(out / "model", average.model if average else model, _card(cfg, state))
     plot_curves(out / "log.csv", out / "curves.png")
 
 
@@ -533,7 +568,7 @@ def _card(cfg: TrainConfig, state: dict) -> dict:
     return {"steps": state["step"], "hours": round(state["hours"], 4), "train": d.train,
             "synthetic_share": d.synthetic_share, "synthetic_textures": d.synthetic_textures,
             "angular_windows": d.angular_windows, "shear_max": d.shear_max, "n_shots": d.n_shots,
-            "ccm": d.ccm, "cfa": d.cfa, "noise": d.noise}
+            "ccm": d.ccm, "cfa": d.cfa, "noise": d.noise, **({"ema": cfg.optim.ema} if cfg.optim.ema else {})}
 
 
 def _best_val(out: Path) -> float:

@@ -2,7 +2,8 @@
 
 ``V_0 = 0``; for k = 1..K: ``L_k = data step(V_{k−1})`` (closed form, Eq. 31 via Eq. 33, or a
 single gradient step, Eq. 30), ``V_k = Prox_k(L_k)``; output ``clip(V_K, 0, 1)``, or, with
-``consistency_steps``, V_K projected onto the shots and [0, 1] (for noiseless shots).
+``consistency_steps``, V_K projected onto the shots and [0, 1] (for noiseless shots). With
+``self_ensemble`` > 1, V_K is first averaged over that many flips/transposes of the problem.
 Weights are not shared across iterations. μ_k is learned (init 1, clamped to [1e-2, 1e2]);
 SS-HQS also learns its step size δ_k (init 0.05).
 """
@@ -15,6 +16,7 @@ import torch.nn as nn
 
 from optics.sensing import MU_MIN, SensingOperator
 from recon.priors import LearnedProx, make_residual, receptive_radius
+from recon.symmetry import ENSEMBLE_SIZES, self_ensemble
 
 MU_MAX = 1e2
 DATA_STEPS = ("closed-form", "gradient")
@@ -37,6 +39,9 @@ class ModelConfig:
     # after the last iteration, this many alternating projections onto the shots and [0, 1]
     # (SensingOperator.project_onto_shots): for noiseless shots only; no parameters
     consistency_steps: int = 0
+    # average the output over this many flips/transposes of the problem (recon.symmetry):
+    # 1, 2, 4 or 8; costs that many forward passes; no parameters
+    self_ensemble: int = 1
     extra: dict = field(default_factory=dict)   # free-form (training N, notes)
 
     @property
@@ -67,6 +72,8 @@ class UnrolledHQS(nn.Module):
         super().__init__()
         if config.data_step not in DATA_STEPS:
             raise ValueError(f"unknown data step {config.data_step!r}; expected one of {DATA_STEPS}")
+        if config.self_ensemble not in ENSEMBLE_SIZES:
+            raise ValueError(f"self_ensemble must be one of {ENSEMBLE_SIZES}, not {config.self_ensemble}")
         self.config = config
         K = config.iterations
         self.prox = nn.ModuleList(
@@ -94,12 +101,26 @@ class UnrolledHQS(nn.Module):
     def receptive_radius(self) -> int:
         """Context (pixels per side) the whole network uses: the data steps are per pixel.
 
-        Rounded up to even, so that tiles keep the phase of the stride-2 layers of ``multiscale``.
+        Rounded up to even, so that tiles keep the phase of the stride-2 layers of ``multiscale``
+        (and of the Bayer pattern).
         """
         r = self.config.iterations * receptive_radius(self.config.prior, self.config.layers)
+        if self.config.self_ensemble > 1:
+            r += 1      # a flipped member may leave out a tile's last pixel (recon.symmetry)
         return r + r % 2
 
     def forward(self, I: torch.Tensor, psi: torch.Tensor, clip: bool = True) -> torch.Tensor:
+        c = self.config
+        if c.self_ensemble > 1:
+            V = self_ensemble(self.iterate, I, psi, c.views, c.self_ensemble, c.colours)
+        else:
+            V = self.iterate(I, psi)
+        if c.consistency_steps:
+            return SensingOperator(psi).project_onto_shots(V, I, c.consistency_steps)
+        return V.clamp(0, 1) if clip else V
+
+    def iterate(self, I: torch.Tensor, psi: torch.Tensor) -> torch.Tensor:
+        """The K unrolled iterations: ``V_K [B, C, H, W]``, not clipped."""
         op = SensingOperator(psi)
         B, N, C, H, W = psi.shape
         V = torch.zeros(B, C, H, W, dtype=I.dtype, device=I.device)
@@ -111,9 +132,7 @@ class UnrolledHQS(nn.Module):
             else:
                 L = op.gradient_step(L, V, I, mus[k], self.step[k])
             V = prox(L)
-        if self.config.consistency_steps:
-            return op.project_onto_shots(V, I, self.config.consistency_steps)
-        return V.clamp(0, 1) if clip else V
+        return V
 
     def flops_per_pixel(self, size: int = 32) -> float:
         """FLOPs (2 per multiply-add) of the convolutions per sensor pixel, measured with hooks."""

@@ -22,6 +22,7 @@ import torch
 from recon.models import WEIGHTS_DIR, load_model
 from recon.metrics import psnr
 from recon.train import Validator, read_lineage
+from recon.unrolled import ModelConfig
 
 SHIPS = [  # shipped name, run, N it is validated at, weights file of the run ("model": latest, or "best")
     ("cf-hqs-n1", "cf-hqs-n1", 1, "model"),
@@ -39,9 +40,20 @@ SHIPS = [  # shipped name, run, N it is validated at, weights file of the run ("
     ("cf-hqs-n3-noiseless", "cf-hqs-n3-anneal3", 3, "best"),
     ("ss-hqs-n1", "ss-hqs-n1", 1, "model"),
 ]
-# models for noiseless shots end with this many projections onto the shots and [0, 1]
-# (ModelConfig.consistency_steps; +0.03 dB on Begonia and on training light fields at N = 2, 3)
-CONSISTENCY_STEPS = {"cf-hqs-n2-noiseless": 5, "cf-hqs-n3-noiseless": 5}
+# inference settings a model ships with (ModelConfig fields without parameters):
+# * self_ensemble 2: the output is averaged with that of the transposed problem (recon.symmetry),
+#   at twice the time: +0.15 dB on Begonia at N = 3, +0.1 dB on interpolated ψ with noise. The
+#   8-fold average gains more inside the frame (+0.2 dB on bikes_4) but loses on Begonia's
+#   artefact frame; a user can choose it with `lfcam reconstruct --self-ensemble 8`. cf-hqs-n1
+#   and ss-hqs-n1 gain too little for the time (−0.03 / +0.01 dB on Begonia, ≤ +0.08 on crops).
+# * consistency_steps 5, for noiseless shots only: projections onto the shots and [0, 1]
+#   (+0.03 dB on Begonia and on training light fields at N = 2, 3)
+_ENSEMBLE = {"self_ensemble": 2}
+INFERENCE = {name: dict(_ENSEMBLE) for name in (
+    "cf-hqs-n2", "cf-hqs-n3", "cf-hqs-n1-noiseless", "cf-hqs-n2-noiseless", "cf-hqs-n3-noiseless")}
+for _name in ("cf-hqs-n2-noiseless", "cf-hqs-n3-noiseless"):
+    INFERENCE[_name]["consistency_steps"] = 5
+INFERENCE_KEYS = ("self_ensemble", "consistency_steps")
 
 
 # what each run trained on / with, as it reads in a lineage
@@ -91,6 +103,19 @@ def lineage(run: str, runs: Path = Path("runs")) -> str | None:
     return text
 
 
+def inference_text(settings: dict) -> str:
+    """The card's words for a model's inference settings (INFERENCE)."""
+    parts = []
+    if settings.get("self_ensemble", 1) > 1:
+        k = settings["self_ensemble"]
+        parts.append(f"averaged over {k} flips/transposes of the problem (`self_ensemble`, {k}× the time; "
+                     "`lfcam reconstruct --self-ensemble` changes it)")
+    if settings.get("consistency_steps"):
+        parts.append(f"projected {settings['consistency_steps']} times onto the shots and [0, 1] "
+                     "(`consistency_steps`, for noiseless shots)")
+    return "; then ".join(parts)
+
+
 # card rows for models with a known limit
 _NOISELESS_ONLY = ("| limits | trained noiseless on independent ψ only: {}; use it for simulations and "
                    "low-noise captures, cf-hqs-nN otherwise |\n")
@@ -109,6 +134,9 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--val", default="../shared/data/lightfields/val/Begonia")
     ap.add_argument("--only", nargs="*", help="shipped names to (re)ship")
+    ap.add_argument("--from-shipped", action="store_true",
+                    help="keep the shipped weights (recon/weights/NAME.*) and re-measure them with the current "
+                         "inference settings, instead of copying them from the run (whose files may have moved on)")
     a = ap.parse_args()
     torch.set_num_threads(1)
     WEIGHTS_DIR.mkdir(exist_ok=True)
@@ -117,7 +145,7 @@ def main():
         if a.only and name not in a.only:
             continue
         src = Path("runs") / run
-        weights = src / f"{file}.safetensors"
+        weights = WEIGHTS_DIR / f"{name}.safetensors" if a.from_shipped else src / f"{file}.safetensors"
         if not weights.is_file():
             print(f"{name}: no {weights}, skipped")
             continue
@@ -125,15 +153,21 @@ def main():
         meta = json.loads(weights.with_suffix(".json").read_text())
         card = meta["card"]
         validator = Validator(a.val, n, 0, tuple(model.config.views), card.get("cfa", "RGGB"))
-        steps = CONSISTENCY_STEPS.get(name, 0)
-        if steps:
-            val_unprojected = psnr(validator.reconstruct(model, "cpu"), validator.truth)
-            model.config.consistency_steps = meta["config"]["consistency_steps"] = steps
+        for key in INFERENCE_KEYS:     # measured first without them: a shipped file may hold them already
+            setattr(model.config, key, getattr(ModelConfig(), key))
+            meta["config"][key] = getattr(ModelConfig(), key)
+        settings = INFERENCE.get(name, {})
+        if settings:
+            val_plain = psnr(validator.reconstruct(model, "cpu"), validator.truth)
+            for key, value in settings.items():
+                setattr(model.config, key, value)
+                meta["config"][key] = value
         t = time.time()
         rec = validator.reconstruct(model, "cpu")
         val_s = time.time() - t
         val, val_inner = psnr(rec, validator.truth), psnr(rec, validator.truth, crop=1)
-        shutil.copy(weights, WEIGHTS_DIR / f"{name}.safetensors")
+        if not a.from_shipped:
+            shutil.copy(weights, WEIGHTS_DIR / f"{name}.safetensors")
         meta["card"] = dict(card, shipped_as=name, validated_n_shots=n, val_psnr_begonia=round(val, 3),
                             val_psnr_begonia_frame_excluded=round(val_inner, 3))
         (WEIGHTS_DIR / f"{name}.json").write_text(json.dumps(meta, indent=2))
@@ -147,8 +181,8 @@ def main():
         bf16_note = ("; this run's training forward passes in bf16 on the CPU's AMX (`run.precision`)"
                      if run_cfg["run"].get("precision", "fp32") == "bf16" else "")
         lr = f"lr {optim['lr']:g}" + "".join(f", × {optim['decay']:g} from step {k}" for k in optim["decay_at"])
-        consistency_row = (f"| output | projected {steps} times onto the shots and [0, 1] (`consistency_steps`, "
-                           f"for noiseless shots): {val_unprojected:.2f} dB on Begonia without |\n") if steps else ""
+        inference_row = (f"| inference | {inference_text(settings)}: {val_plain:.2f} dB on Begonia without |\n"
+                         if settings else "")
         curve = "\n".join(f"| {r['step']} | {float(r['hours']):.2f} | {float(r['val_psnr']):.2f} |" for r in vals)
         (Path("docs/models") / f"{name}.md").write_text(f"""# Model card: {name}
 
@@ -163,7 +197,7 @@ def main():
 | wall time | {card.get('hours'):.2f} h of training |
 | hardware | one CPU thread ({platform.processor() or platform.machine()}), sharing a 2-core machine{bf16_note} |
 | recipe | configs/{run}.toml (L1, Adam β = (0.9, 0.98), ε = 1e-5, gradient values clipped to ±1, {lr}) |
-{WARNINGS.get(name, '')}{consistency_row}| **validation PSNR** | **{val:.2f} dB** on Begonia (whole 5×5 light field, no crop, noiseless, independent ψ seed 0, N = {n}) |
+{WARNINGS.get(name, '')}{inference_row}| **validation PSNR** | **{val:.2f} dB** on Begonia (whole 5×5 light field, no crop, noiseless, independent ψ seed 0, N = {n}) |
 | without Begonia's 1-px frame | {val_inner:.2f} dB (a decoding artefact: first and last columns dark or dark on every other row; see docs/training.md) |
 
 Measured by `scripts/ship_models.py` ({val_s:.0f} s); rerun with `lfcam train configs/{run}.toml --resume`

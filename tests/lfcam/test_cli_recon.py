@@ -3,6 +3,7 @@ import json
 
 import numpy as np
 import pytest
+import torch
 
 from lfcam.cli import main
 from lfio import calibration as calib_io
@@ -51,6 +52,27 @@ def test_reconstruct_then_evaluate_psnr_matches_numpy(session, tmp_path, capsys)
     assert res["psnr"] == pytest.approx(10 * np.log10(1 / mse), abs=1e-9)
     assert set(res) == {"psnr", "psnr_crop15", "ssim", "epi_ssim", "per_view_psnr"}
     assert np.array(res["per_view_psnr"]).shape == (5, 5)
+
+
+def test_self_ensemble_is_chosen_on_the_command_line_and_recorded(session, tmp_path, capsys):
+    torch.manual_seed(0)
+    save_model(tmp_path / "tiny", UnrolledHQS(ModelConfig(iterations=2, features=8)), {"n_shots": [2]})
+    cal = str(session / "truth" / "calibration.npz")
+    args = ["reconstruct", str(session), "--calibration", cal, "--model", str(tmp_path / "tiny.safetensors")]
+    out = {}
+    for k in ("1", "8"):
+        assert main(args + ["--self-ensemble", k, "--out", str(tmp_path / k)]) == 0
+        out[k], meta = load_npz(tmp_path / k / "lightfield.npz")
+        assert meta["self_ensemble"] == int(k)
+    assert np.abs(out["8"] - out["1"]).max() > 1e-3       # an untrained network is not symmetric
+    capsys.readouterr()
+    with pytest.raises(SystemExit):
+        main(args + ["--self-ensemble", "3", "--out", str(tmp_path / "x")])
+    assert "invalid choice" in capsys.readouterr().err
+    assert main(["reconstruct", str(session), "--calibration", cal, "--method", "min-norm", "--self-ensemble", "2",
+                 "--out", str(tmp_path / "mn")]) == 2
+    assert "applies to the learned methods" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists() and not (tmp_path / "mn").exists()
 
 
 def test_min_norm_needs_no_weights_and_default_explains_missing_model(session, tmp_path, capsys, monkeypatch):

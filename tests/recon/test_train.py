@@ -43,6 +43,38 @@ def test_resume_continues_exactly(tmp_path, tiny_cfg):
     assert (tmp_path / "b" / "curves.png").stat().st_size > 1000
 
 
+def test_weight_average_follows_its_recursion():
+    from recon.train import WeightAverage
+    net = torch.nn.Linear(3, 2)
+    avg = WeightAverage(net, 0.75)
+    w0 = net.weight.detach().clone()
+    with torch.no_grad():
+        net.weight.add_(4.0)
+    avg.update(net)
+    assert torch.allclose(avg.model.weight, w0 + 1.0)          # 0.75·w0 + 0.25·(w0 + 4)
+    assert not avg.model.weight.requires_grad and net.weight.requires_grad
+
+
+def test_an_averaging_run_validates_and_ships_the_average_and_resumes_exactly(tmp_path, tiny_cfg):
+    import json
+    ema = ["--set", "optim.ema=0.5", "--no-progress"]
+    assert main(["train", str(tiny_cfg(tmp_path, "a")), *ema]) == 0
+    assert main(["train", str(tiny_cfg(tmp_path, "b")), "--steps", "2", *ema]) == 0
+    assert main(["train", str(tiny_cfg(tmp_path, "b")), "--resume", *ema]) == 0
+    ck = _weights(tmp_path / "a" / "checkpoint.safetensors")
+    shipped = _weights(tmp_path / "a" / "model.safetensors")
+    # the model file holds the averaged weights, which are not the raw ones
+    assert all(torch.equal(shipped[k], ck[f"average.{k}"]) for k in shipped)
+    assert any(not torch.equal(shipped[k], ck[f"model.{k}"]) for k in shipped)
+    wb = _weights(tmp_path / "b" / "model.safetensors")
+    assert all(torch.equal(shipped[k], wb[k]) for k in shipped)        # the average survived the resume
+    assert json.loads((tmp_path / "a" / "model.json").read_text())["card"]["ema"] == 0.5
+    # a run that did not average can start averaging: the average starts at its weights
+    assert main(["train", str(tiny_cfg(tmp_path, "c")), "--steps", "2", "--no-progress"]) == 0
+    assert main(["train", str(tiny_cfg(tmp_path, "c")), "--steps", "3", "--resume", *ema]) == 0
+    assert "average.mu" in _weights(tmp_path / "c" / "checkpoint.safetensors")
+
+
 def test_resume_with_another_config_keeps_the_earlier_one_on_record(tmp_path, tiny_cfg):
     import json
     assert main(["train", str(tiny_cfg(tmp_path, "r")), "--steps", "2", "--no-progress"]) == 0
@@ -107,6 +139,8 @@ def test_refuses_to_overwrite_and_reports_bad_config(tmp_path, capsys, tiny_cfg)
         load_config(cfg, ["model.width=3"])
     with pytest.raises(ConfigError, match="no such config"):
         load_config(tmp_path / "none.toml")
+    with pytest.raises(ConfigError, match="optim.ema must be in"):
+        load_config(cfg, ["optim.ema=1.0"])
     assert main(["train", str(cfg), "--set", "model.prior=\"fancy\"", "--out", str(tmp_path / "d"),
                  "--no-progress"]) == 2
     assert "unknown prior" in capsys.readouterr().err

@@ -32,3 +32,14 @@ def test_a_fork_of_a_scratch_run_has_no_offset_and_uses_the_recipes(tmp_path):
     _run(tmp_path, "cf-hqs-n3-anneal", "cf-hqs-n23", 11128, 5.2)
     assert lineage("cf-hqs-n3-anneal", tmp_path) == (
         f"{RECIPES['cf-hqs-n23']} to step 11128, then {RECIPES['cf-hqs-n3-anneal']}")
+
+
+def test_every_inference_setting_is_a_parameter_free_model_setting_and_is_described():
+    from ship_models import INFERENCE, INFERENCE_KEYS, SHIPS, inference_text
+    from recon.unrolled import ModelConfig, UnrolledHQS
+    shipped = {name for name, *_ in SHIPS}
+    for name, settings in INFERENCE.items():
+        assert name in shipped and set(settings) <= set(INFERENCE_KEYS)
+        UnrolledHQS(ModelConfig(iterations=1, features=2, **settings))    # known fields, valid values
+        text = inference_text(settings)
+        assert all(f"`{key}`" in text for key in settings)

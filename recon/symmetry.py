@@ -1,0 +1,102 @@
+"""The eight flips and transposes of a light field, and the self-ensemble over them.
+
+A symmetry ``g = (flip_rows, flip_cols, transpose)`` acts on the spatial and the angular axes
+together, as the training augmentation does (``recon.data.augment``): flipping the pixel columns
+flips the view columns too, and a transpose swaps (u, y) with (v, x). Acting on the shots, the
+modulation field ψ and the light field alike, it maps one sensing problem onto another:
+``A_{gψ}(g L) = g(A_ψ L)``, because the sensing operator is per pixel. A reconstructor ``f``
+trained on augmented data should then satisfy ``f(g I, g ψ) ≈ g f(I, ψ)``; the self-ensemble
+``(1/|G|) Σ_g g⁻¹ f(g I, g ψ)`` averages the errors it makes on the |G| problems, and is exactly
+equivariant under the whole group when |G| = 8.
+
+On a Bayer sensor a flip of an even number of pixels moves the colour pattern by one pixel
+(RGGB → GRBG). The network was trained on one phase only, and its zero-padded borders see the
+phase, so the ensemble flips one pixel fewer in that case; a transpose keeps RGGB as it is.
+"""
+from __future__ import annotations
+
+from typing import Callable
+
+import torch
+
+Symmetry = tuple[bool, bool, bool]    # (flip rows, flip columns, transpose)
+
+# ordered so that the first 2 and the first 4 are subgroups: {1, transpose}, {1, flips}
+SYMMETRIES: tuple[Symmetry, ...] = (
+    (False, False, False), (False, False, True),
+    (True, True, False), (True, True, True),
+    (False, True, False), (True, False, False),
+    (False, True, True), (True, False, True),
+)
+ENSEMBLE_SIZES = (1, 2, 4, 8)
+
+
+def _apply(x: torch.Tensor, g: Symmetry, spatial: tuple[int, int], angular: tuple[int, int] | None,
+           inverse: bool) -> torch.Tensor:
+    flip_rows, flip_cols, transpose = g
+    pairs = [spatial] + ([angular] if angular else [])
+
+    def flips(t):
+        dims = [p[0] for p in pairs] * flip_rows + [p[1] for p in pairs] * flip_cols
+        return t.flip(dims) if dims else t
+
+    def swap(t):
+        if not transpose:
+            return t
+        perm = list(range(t.dim()))
+        for a, b in pairs:
+            perm[a], perm[b] = perm[b], perm[a]
+        return t.permute(perm)
+
+    # forward: flips, then transpose; the inverse undoes them in the opposite order
+    return flips(swap(x)) if inverse else swap(flips(x))
+
+
+def transform_shots(I: torch.Tensor, g: Symmetry, inverse: bool = False) -> torch.Tensor:
+    """Shots ``[..., H, W]`` under ``g`` (or its inverse): spatial axes only."""
+    return _apply(I, g, (I.dim() - 2, I.dim() - 1), None, inverse)
+
+
+def transform_channels(x: torch.Tensor, g: Symmetry, views: tuple[int, int], colours: int = 3,
+                       inverse: bool = False) -> torch.Tensor:
+    """A light field or ψ in channel layout ``[..., U·V·colours, H, W]`` (channels ordered
+    (u, v, colour)) under ``g``: spatial and angular axes together."""
+    *lead, C, H, W = x.shape
+    U, V = views
+    if C != U * V * colours:
+        raise ValueError(f"{C} channels do not match {U}x{V} views x {colours} colours")
+    if g[2] and U != V:
+        raise ValueError(f"a transpose needs square views, not {U}x{V}")
+    n = len(lead)
+    y = x.reshape(*lead, U, V, colours, H, W)
+    y = _apply(y, g, (n + 3, n + 4), (n, n + 1), inverse)
+    return y.reshape(*lead, C, y.shape[-2], y.shape[-1])
+
+
+def phase_preserving_size(n: int, flipped: bool) -> int:
+    """How much of an axis of ``n`` pixels a flip may use so that pixel 0 lands on an even pixel:
+    all of it if ``n`` is odd, else one less. The 2×2 colour pattern then keeps its phase."""
+    return n - 1 if flipped and n % 2 == 0 else n
+
+
+def self_ensemble(f: Callable[[torch.Tensor, torch.Tensor], torch.Tensor], I: torch.Tensor, psi: torch.Tensor,
+                  views: tuple[int, int], size: int, colours: int = 3) -> torch.Tensor:
+    """``(1/size) Σ_g g⁻¹ f(g I, g ψ)`` over the first ``size`` of :data:`SYMMETRIES`.
+
+    ``f`` maps shots ``[B, N, H, W]`` and ψ ``[B, N, C, H, W]`` to a light field ``[B, C, H, W]``;
+    ``size`` is 1, 2, 4 or 8 (each a subgroup). A flipped axis of even length leaves out its last
+    pixel (:func:`phase_preserving_size`), so that the network sees the Bayer pattern in the phase
+    it was trained on; that pixel is averaged over the other members. Costs ``size`` calls of
+    ``f``; holds two extra light fields.
+    """
+    if size not in ENSEMBLE_SIZES:
+        raise ValueError(f"self-ensemble size must be one of {ENSEMBLE_SIZES}, not {size}")
+    H, W = I.shape[-2:]
+    total = torch.zeros(psi.shape[0], psi.shape[2], H, W, dtype=I.dtype, device=I.device)
+    count = torch.zeros(H, W, dtype=I.dtype, device=I.device)
+    for g in SYMMETRIES[:size]:
+        h, w = phase_preserving_size(H, g[0]), phase_preserving_size(W, g[1])
+        out = f(transform_shots(I[..., :h, :w], g), transform_channels(psi[..., :h, :w], g, views, colours))
+        total[..., :h, :w] += transform_channels(out, g, views, colours, inverse=True)
+        count[:h, :w] += 1
+    return total / count

@@ -1,0 +1,115 @@
+import numpy as np
+import pytest
+import torch
+
+from optics import cfa, modulation
+from optics.layout import channels_to_lf, lf_to_channels, psi_to_channels
+from optics.sensing import SensingOperator
+from recon.symmetry import SYMMETRIES, self_ensemble, transform_channels, transform_shots
+from recon.unrolled import ModelConfig, UnrolledHQS
+
+VIEWS = (5, 5)
+
+
+def _problem(N=2, H=10, W=14, seed=0):
+    """A non-square problem, so that a transpose that forgot an axis shows."""
+    g = torch.Generator().manual_seed(seed)
+    psi = psi_to_channels(modulation.independent(N, VIEWS, cfa.bayer((H, W)), g))[None]
+    lf = torch.rand(1, 75, H, W, generator=g)
+    return SensingOperator(psi).A(lf), psi, lf
+
+
+@pytest.mark.parametrize("g", SYMMETRIES)
+def test_each_symmetry_is_undone_by_its_inverse_and_matches_the_training_augmentation(g):
+    _, _, lf = _problem()
+    out = transform_channels(lf, g, VIEWS)
+    assert torch.equal(transform_channels(out, g, VIEWS, inverse=True), lf)
+    # the same map written on the user layout [U, V, H, W, 3], as recon.data.augment does it
+    ref = channels_to_lf(lf[0], VIEWS).numpy()
+    if g[0]:
+        ref = ref[::-1, :, ::-1, :]
+    if g[1]:
+        ref = ref[:, ::-1, :, ::-1]
+    if g[2]:
+        ref = ref.transpose(1, 0, 3, 2, 4)
+    assert torch.equal(out[0], lf_to_channels(torch.from_numpy(np.ascontiguousarray(ref))))
+
+
+@pytest.mark.parametrize("g", SYMMETRIES)
+def test_a_symmetry_maps_the_sensing_problem_onto_another(g):
+    """A_{gψ}(g L) = g(A_ψ L): the transformed light field explains the transformed shots."""
+    shots, psi, lf = _problem()
+    gpsi = torch.stack([transform_channels(p, g, VIEWS) for p in psi.unbind(1)], 1)
+    assert torch.allclose(transform_channels(psi, g, VIEWS), gpsi)
+    lhs = SensingOperator(gpsi).A(transform_channels(lf, g, VIEWS))
+    assert torch.allclose(lhs, transform_shots(shots, g), atol=1e-6)
+
+
+@pytest.mark.parametrize("size", [2, 4, 8])
+def test_the_ensembles_are_subgroups(size):
+    x = torch.rand(1, 75, 6, 6)
+    members = [transform_channels(x, g, VIEWS) for g in SYMMETRIES[:size]]
+    for g in SYMMETRIES[:size]:
+        for h in SYMMETRIES[:size]:
+            gh = transform_channels(transform_channels(x, h, VIEWS), g, VIEWS)
+            assert any(torch.equal(gh, m) for m in members)
+
+
+def test_the_eight_fold_ensemble_makes_the_model_exactly_equivariant():
+    shots, psi, _ = _problem(N=1, H=11, W=13)   # odd sizes: every flip uses the whole frame
+    torch.manual_seed(0)
+    plain = UnrolledHQS(ModelConfig(iterations=2, features=8))
+    ensemble = UnrolledHQS(ModelConfig(iterations=2, features=8, self_ensemble=8))
+    ensemble.load_state_dict(plain.state_dict())   # parameter-free: the same weights fit
+
+    def gap(model, g):
+        with torch.no_grad():
+            moved = model(transform_shots(shots, g), transform_channels(psi, g, VIEWS))
+            return (moved - transform_channels(model(shots, psi), g, VIEWS)).abs().max().item()
+
+    for g in SYMMETRIES[1:]:
+        assert gap(ensemble, g) < 1e-5
+    # an untrained network is far from equivariant, so the check above has teeth
+    assert max(gap(plain, g) for g in SYMMETRIES[1:]) > 1e-3
+
+
+@pytest.mark.parametrize("H, W", [(10, 14), (11, 12)])
+def test_every_member_sees_the_bayer_pattern_in_its_trained_phase_and_every_pixel_is_covered(H, W):
+    """Even axes are flipped one pixel short, so R stays on (even, even) and B on (odd, odd)."""
+    _, psi, _ = _problem(N=1, H=H, W=W)
+    y, x = torch.meshgrid(torch.arange(H), torch.arange(W), indexing="ij")
+    phase = ((y % 2) * 2 + x % 2).float()[None, None]     # 0 = R, 3 = B on RGGB
+    seen = []
+
+    def f(I, p):
+        h, w = I.shape[-2:]
+        yy, xx = torch.meshgrid(torch.arange(h), torch.arange(w), indexing="ij")
+        assert torch.equal(I[0, 0] == 0, (yy % 2 == 0) & (xx % 2 == 0))
+        assert torch.equal(I[0, 0] == 3, (yy % 2 == 1) & (xx % 2 == 1))
+        seen.append((h, w))
+        return p[:, 0]      # ψ of the first shot: the ensemble must give back ψ itself
+
+    out = self_ensemble(f, phase, psi, VIEWS, 8)
+    assert len(seen) == 8 and any(s != (H, W) for s in seen)    # the flips left a pixel out
+    assert torch.allclose(out, psi[:, 0], atol=1e-6)
+
+
+def test_the_two_fold_ensemble_is_the_mean_over_identity_and_transpose():
+    shots, psi, _ = _problem(N=2)
+    torch.manual_seed(0)
+    plain = UnrolledHQS(ModelConfig(iterations=2, features=8))
+    pair = UnrolledHQS(ModelConfig(iterations=2, features=8, self_ensemble=2))
+    pair.load_state_dict(plain.state_dict())
+    t = SYMMETRIES[1]
+    with torch.no_grad():
+        moved = plain(transform_shots(shots, t), transform_channels(psi, t, VIEWS), clip=False)
+        expect = (plain(shots, psi, clip=False) + transform_channels(moved, t, VIEWS, inverse=True)) / 2
+        assert torch.allclose(pair(shots, psi), expect.clamp(0, 1), atol=1e-6)
+    assert ModelConfig.from_json(pair.config.to_json()).self_ensemble == 2
+
+
+def test_bad_ensemble_sizes_and_views_are_refused():
+    with pytest.raises(ValueError, match="self_ensemble"):
+        UnrolledHQS(ModelConfig(iterations=1, features=4, self_ensemble=3))
+    with pytest.raises(ValueError, match="square views"):
+        transform_channels(torch.zeros(1, 45, 4, 4), (False, False, True), (3, 5))
