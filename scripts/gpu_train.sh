@@ -10,7 +10,7 @@
 # lfcam runs from the source tree (PYTHONPATH), nothing is installed.
 set -euo pipefail
 MINUTES=${MINUTES:-8}
-RUNS=${RUNS:-"cf-hqs-n23 cf-hqs-n23-robust2"}   # up to 3 files a run (checkpoint, optimiser, log): at most 8 come back
+RUNS=${RUNS:-"cf-hqs-n23-bf16 cf-hqs-n1-ema"}   # up to 3 files a run (checkpoint, optimiser, log): at most 8 come back
 OUT=${OUT:-/tmp/gpu_out}
 export PYTHONPATH=$PWD
 command -v nvidia-smi >/dev/null && nvidia-smi -L
@@ -30,5 +30,6 @@ for r in $RUNS; do
   tail -n 3 "$OUT/$r.out" || true
   tail -n 2 "$OUT/$r/log.csv"
   # at most 8 files come back: keep the checkpoint, optimiser state and log of each run
-  rm -f "$OUT/$r/model.safetensors" "$OUT/$r/model.json" "$OUT/$r/curves.png" "$OUT/$r"/config*.json "$OUT/$r.out"
+  rm -f "$OUT/$r/model.safetensors" "$OUT/$r/model.json" "$OUT/$r/curves.png" "$OUT/$r"/config*.json "$OUT/$r.out" \
+        "$OUT/$r"/best.safetensors "$OUT/$r"/best.json "$OUT/$r"/lineage.json
 done

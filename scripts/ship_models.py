@@ -35,9 +35,9 @@ SHIPS = [  # shipped name, run, N it is validated at, weights file of the run ("
     # N-specialist forks of the (bf16) noiseless N = 2, 3 mainline, each at its best validation. For
     # N = 1 its prior, trained 4× longer, transfers (+2 dB over cf-hqs-n1, whose own run had stalled
     # at 25.2 dB), but not to interpolated ψ
-    ("cf-hqs-n1-noiseless", "cf-hqs-n1-from23", 1, "best"),
+    ("cf-hqs-n1-noiseless", "cf-hqs-n1-ema", 1, "best"),
     ("cf-hqs-n2-noiseless", "cf-hqs-n2-anneal3", 2, "best"),
-    ("cf-hqs-n3-noiseless", "cf-hqs-n3-anneal3", 3, "best"),
+    ("cf-hqs-n3-noiseless", "cf-hqs-n3-anneal5", 3, "best"),
     ("ss-hqs-n1", "ss-hqs-n1", 1, "model"),
 ]
 # inference settings a model ships with (ModelConfig fields without parameters):
@@ -77,6 +77,11 @@ RECIPES = {
     "cf-hqs-n1-from23": "N = 1 only at lr 1e-3, 1e-4 from step 17711 (bf16)",
     "cf-hqs-n1-anneal4": "N = 1 only at lr 1e-4 (bf16)",
     "cf-hqs-n3-f128": "N = 3 only at lr 1e-3, 1e-4 from step 4800 (bf16)",
+    "cf-hqs-n3-anneal5": "N = 3 only at lr 1e-4 (bf16, weight averaging 0.999)",
+    "cf-hqs-n1-ema": "N = 1 only at lr 1e-4 with weight averaging (`optim.ema` 0.999; bf16)",
+    "cf-hqs-n3-ema": "N = 3 only at lr 1e-4 with weight averaging (`optim.ema` 0.999; bf16)",
+    "cf-hqs-n1-robust": ("N = 1 only on the same mix at lr 1e-3, 1e-4 from step 14100, with weight averaging "
+                         "(`optim.ema` 0.999; bf16)"),
     "cf-hqs-n3-f128-dc": ("the same with the output projected 5 times onto the shots and [0, 1] in training "
                           "(`model.consistency_steps`)"),
 }
@@ -103,6 +108,14 @@ def lineage(run: str, runs: Path = Path("runs")) -> str | None:
     return text
 
 
+def _number(x: float) -> str:
+    """1e-3 rather than 0.001, as the configs write learning rates."""
+    if not 0 < x < 0.01:
+        return f"{x:g}"
+    mantissa, exponent = f"{x:e}".split("e")
+    return f"{mantissa.rstrip('0').rstrip('.')}e{int(exponent)}"
+
+
 def inference_text(settings: dict) -> str:
     """The card's words for a model's inference settings (INFERENCE)."""
     parts = []
@@ -121,13 +134,13 @@ _NOISELESS_ONLY = ("| limits | trained noiseless on independent ψ only: {}; use
                    "low-noise captures, cf-hqs-nN otherwise |\n")
 WARNINGS = {
     name: _NOISELESS_ONLY.format(
-        "with interpolated-model ψ and sensor noise it collapses (11.6 dB against 28.4 for cf-hqs-n3 on a "
-        "128×128 Begonia crop at N = 3, docs/results/robustness_n3_2026-12-16_session6.txt)")
+        "with interpolated-model ψ and sensor noise it collapses (12.0 dB against 28.6 for cf-hqs-n3 on a "
+        "128×128 Begonia crop at N = 3, docs/results/robustness_n3_2026-12-16_session7.txt)")
     for name in ("cf-hqs-n2-noiseless", "cf-hqs-n3-noiseless")
 }
 WARNINGS["cf-hqs-n1-noiseless"] = _NOISELESS_ONLY.format(
-    "with interpolated-model ψ it collapses even without noise (13.0 dB against 28.1 for cf-hqs-n1 on a "
-    "128×128 Begonia crop, docs/results/robustness_n1_2026-12-16_session6.txt)")
+    "with interpolated-model ψ it collapses even without noise (13.4 dB against 28.1 for cf-hqs-n1 on a "
+    "128×128 Begonia crop, docs/results/robustness_n1_2026-12-16_session7.txt)")
 
 
 def main():
@@ -180,7 +193,9 @@ def main():
         optim, data = run_cfg["optim"], run_cfg["data"]
         bf16_note = ("; this run's training forward passes in bf16 on the CPU's AMX (`run.precision`)"
                      if run_cfg["run"].get("precision", "fp32") == "bf16" else "")
-        lr = f"lr {optim['lr']:g}" + "".join(f", × {optim['decay']:g} from step {k}" for k in optim["decay_at"])
+        lr = f"lr {_number(optim['lr'])}" + "".join(f", × {optim['decay']:g} from step {k}" for k in optim["decay_at"])
+        if optim.get("ema"):
+            lr += f", weights averaged with `optim.ema` = {optim['ema']:g}"
         inference_row = (f"| inference | {inference_text(settings)}: {val_plain:.2f} dB on Begonia without |\n"
                          if settings else "")
         curve = "\n".join(f"| {r['step']} | {float(r['hours']):.2f} | {float(r['val_psnr']):.2f} |" for r in vals)
