@@ -19,6 +19,7 @@ HELP = "reconstruct a light field from a session and a calibration"
 
 def configure(p: argparse.ArgumentParser) -> None:
     from recon.methods import METHODS
+    from recon.symmetry import ENSEMBLE_SIZES
 
     p.add_argument("session", help="session directory (from lfcam capture or lfcam simulate)")
     p.add_argument("--calibration", required=True, metavar="CAL", help="calibration file (.npz)")
@@ -26,7 +27,8 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--model", metavar="NAME_OR_PATH",
                    help="weights for cf-hqs/ss-hqs: a shipped model name or a .safetensors path "
                         "(default: the shipped model for the session's N)")
-    p.add_argument("--self-ensemble", type=int, choices=(1, 2, 4, 8), metavar="{1,2,4,8}",
+    p.add_argument("--self-ensemble", type=int, choices=ENSEMBLE_SIZES,
+                   metavar="{" + ",".join(map(str, ENSEMBLE_SIZES)) + "}",
                    help="average cf-hqs/ss-hqs over this many flips/transposes of the problem: better "
                         "quality for that many times the time (default: the model's own setting, "
                         "given in its card)")

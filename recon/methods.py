@@ -9,7 +9,7 @@ import torch
 
 from recon.baselines import HQSTV, MinNorm
 from recon.models import ModelError, default_model_name, load_model, model_card as net_card, shipped_models
-from recon.symmetry import ENSEMBLE_SIZES
+from recon.symmetry import check_ensemble_size
 
 LEARNED = ("cf-hqs", "ss-hqs")
 CLASSICAL = ("min-norm", "hqs-tv")
@@ -59,7 +59,9 @@ def make_method(method: str, n_shots: int, model: str | None = None, device: str
     if tuple(net.config.views) != tuple(views):
         raise ModelError(f"model {name} reconstructs {net.config.views} views, the calibration has {views}")
     if self_ensemble is not None:
-        if self_ensemble not in ENSEMBLE_SIZES:
-            raise ModelError(f"self-ensemble size must be one of {ENSEMBLE_SIZES}, not {self_ensemble}")
+        try:
+            check_ensemble_size(self_ensemble)
+        except ValueError as e:
+            raise ModelError(str(e)) from None
         net.config.self_ensemble = self_ensemble
     return LearnedMethod(net, name)

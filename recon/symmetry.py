@@ -73,6 +73,12 @@ def transform_channels(x: torch.Tensor, g: Symmetry, views: tuple[int, int], col
     return y.reshape(*lead, C, y.shape[-2], y.shape[-1])
 
 
+def check_ensemble_size(size: int) -> None:
+    """Raise ValueError unless ``size`` is one of :data:`ENSEMBLE_SIZES` (the subgroups)."""
+    if size not in ENSEMBLE_SIZES:
+        raise ValueError(f"self_ensemble (the self-ensemble size) must be one of {ENSEMBLE_SIZES}, not {size}")
+
+
 def phase_preserving_size(n: int, flipped: bool) -> int:
     """How much of an axis of ``n`` pixels a flip may use so that pixel 0 lands on an even pixel:
     all of it if ``n`` is odd, else one less. The 2×2 colour pattern then keeps its phase."""
@@ -89,8 +95,7 @@ def self_ensemble(f: Callable[[torch.Tensor, torch.Tensor], torch.Tensor], I: to
     it was trained on; that pixel is averaged over the other members. Costs ``size`` calls of
     ``f``; holds two extra light fields.
     """
-    if size not in ENSEMBLE_SIZES:
-        raise ValueError(f"self-ensemble size must be one of {ENSEMBLE_SIZES}, not {size}")
+    check_ensemble_size(size)
     H, W = I.shape[-2:]
     total = torch.zeros(psi.shape[0], psi.shape[2], H, W, dtype=I.dtype, device=I.device)
     count = torch.zeros(H, W, dtype=I.dtype, device=I.device)

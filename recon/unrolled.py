@@ -16,7 +16,7 @@ import torch.nn as nn
 
 from optics.sensing import MU_MIN, SensingOperator
 from recon.priors import LearnedProx, make_residual, receptive_radius
-from recon.symmetry import ENSEMBLE_SIZES, self_ensemble
+from recon.symmetry import check_ensemble_size, self_ensemble
 
 MU_MAX = 1e2
 DATA_STEPS = ("closed-form", "gradient")
@@ -72,8 +72,7 @@ class UnrolledHQS(nn.Module):
         super().__init__()
         if config.data_step not in DATA_STEPS:
             raise ValueError(f"unknown data step {config.data_step!r}; expected one of {DATA_STEPS}")
-        if config.self_ensemble not in ENSEMBLE_SIZES:
-            raise ValueError(f"self_ensemble must be one of {ENSEMBLE_SIZES}, not {config.self_ensemble}")
+        check_ensemble_size(config.self_ensemble)
         self.config = config
         K = config.iterations
         self.prox = nn.ModuleList(
@@ -111,18 +110,19 @@ class UnrolledHQS(nn.Module):
 
     def forward(self, I: torch.Tensor, psi: torch.Tensor, clip: bool = True) -> torch.Tensor:
         c = self.config
+        op = SensingOperator(psi)   # one operator: its Gram / compact form serve the projection too
         if c.self_ensemble > 1:
-            V = self_ensemble(self.iterate, I, psi, c.views, c.self_ensemble, c.colours)
+            V = self_ensemble(lambda I_g, psi_g: self.iterate(SensingOperator(psi_g), I_g),
+                              I, psi, c.views, c.self_ensemble, c.colours)
         else:
-            V = self.iterate(I, psi)
+            V = self.iterate(op, I)
         if c.consistency_steps:
-            return SensingOperator(psi).project_onto_shots(V, I, c.consistency_steps)
+            return op.project_onto_shots(V, I, c.consistency_steps)
         return V.clamp(0, 1) if clip else V
 
-    def iterate(self, I: torch.Tensor, psi: torch.Tensor) -> torch.Tensor:
-        """The K unrolled iterations: ``V_K [B, C, H, W]``, not clipped."""
-        op = SensingOperator(psi)
-        B, N, C, H, W = psi.shape
+    def iterate(self, op: SensingOperator, I: torch.Tensor) -> torch.Tensor:
+        """The K unrolled iterations on the shots ``I`` of ``op``: ``V_K [B, C, H, W]``, not clipped."""
+        B, N, C, H, W = op.psi.shape
         V = torch.zeros(B, C, H, W, dtype=I.dtype, device=I.device)
         L = V
         mus = self.mus()
