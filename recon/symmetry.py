@@ -12,6 +12,11 @@ equivariant under the whole group when |G| = 8.
 On a Bayer sensor a flip of an even number of pixels moves the colour pattern by one pixel
 (RGGB → GRBG). The network was trained on one phase only, and its zero-padded borders see the
 phase, so the ensemble flips one pixel fewer in that case; a transpose keeps RGGB as it is.
+
+Members that flip an axis reconstruct the image border worse than those that do not: on
+Begonia's last column their squared error is 0.28-0.29 against 0.19-0.21 for identity and
+transpose (benchmarks/border_band.py). So within :data:`BORDER_BAND` pixels of the
+border the mean is taken over the unflipped members only (identity and transpose).
 """
 from __future__ import annotations
 
@@ -29,6 +34,9 @@ SYMMETRIES: tuple[Symmetry, ...] = (
     (False, True, True), (True, False, True),
 )
 ENSEMBLE_SIZES = (1, 2, 4, 8)
+# pixels from the border within which only unflipped members are averaged; chosen on Begonia
+# at N = 3 among 0 ... 8 (benchmarks/border_band.py); 0 gives the exactly equivariant mean
+BORDER_BAND = 2
 
 
 def _apply(x: torch.Tensor, g: Symmetry, spatial: tuple[int, int], angular: tuple[int, int] | None,
@@ -85,23 +93,40 @@ def phase_preserving_size(n: int, flipped: bool) -> int:
     return n - 1 if flipped and n % 2 == 0 else n
 
 
+def member_weight(g: Symmetry, h: int, w: int, band: int) -> torch.Tensor:
+    """Weight ``[h, w]`` of member ``g`` in the mean: 1, except 0 within ``band`` pixels of the
+    border when ``g`` flips an axis (only identity and transpose count there)."""
+    weight = torch.ones(h, w)
+    if band > 0 and (g[0] or g[1]):
+        weight[:band] = weight[-band:] = 0
+        weight[:, :band] = weight[:, -band:] = 0
+    return weight
+
+
 def self_ensemble(f: Callable[[torch.Tensor, torch.Tensor], torch.Tensor], I: torch.Tensor, psi: torch.Tensor,
-                  views: tuple[int, int], size: int, colours: int = 3) -> torch.Tensor:
+                  views: tuple[int, int], size: int, colours: int = 3,
+                  border_band: int | None = None) -> torch.Tensor:
     """``(1/size) Σ_g g⁻¹ f(g I, g ψ)`` over the first ``size`` of :data:`SYMMETRIES`.
 
     ``f`` maps shots ``[B, N, H, W]`` and ψ ``[B, N, C, H, W]`` to a light field ``[B, C, H, W]``;
     ``size`` is 1, 2, 4 or 8 (each a subgroup). A flipped axis of even length leaves out its last
     pixel (:func:`phase_preserving_size`), so that the network sees the Bayer pattern in the phase
-    it was trained on; that pixel is averaged over the other members. Costs ``size`` calls of
-    ``f``; holds two extra light fields.
+    it was trained on; that pixel is averaged over the other members. Within ``border_band``
+    pixels of the image border (default :data:`BORDER_BAND`) only the unflipped members count
+    (:func:`member_weight`); with ``border_band = 0`` the mean is equivariant under the whole subgroup. Costs ``size`` calls
+    of ``f``; holds two extra light fields.
     """
     check_ensemble_size(size)
+    border_band = BORDER_BAND if border_band is None else border_band
+    if border_band < 0:
+        raise ValueError(f"border_band must be >= 0, not {border_band}")
     H, W = I.shape[-2:]
     total = torch.zeros(psi.shape[0], psi.shape[2], H, W, dtype=I.dtype, device=I.device)
     count = torch.zeros(H, W, dtype=I.dtype, device=I.device)
     for g in SYMMETRIES[:size]:
         h, w = phase_preserving_size(H, g[0]), phase_preserving_size(W, g[1])
         out = f(transform_shots(I[..., :h, :w], g), transform_channels(psi[..., :h, :w], g, views, colours))
-        total[..., :h, :w] += transform_channels(out, g, views, colours, inverse=True)
-        count[:h, :w] += 1
+        weight = member_weight(g, H, W, border_band)[:h, :w].to(I)
+        total[..., :h, :w] += weight * transform_channels(out, g, views, colours, inverse=True)
+        count[:h, :w] += weight
     return total / count

@@ -35,22 +35,24 @@ SHIPS = [  # shipped name, run, N it is validated at, weights file of the run ("
     # N-specialist forks of the (bf16) noiseless N = 2, 3 mainline, each at its best validation. For
     # N = 1 its prior, trained 4× longer, transfers (+2 dB over cf-hqs-n1, whose own run had stalled
     # at 25.2 dB), but not to interpolated ψ
-    ("cf-hqs-n1-noiseless", "cf-hqs-n1-ema", 1, "best"),
+    # The last leg of cf-hqs-n1/n3-noiseless is on real light fields alone (no dead leaves)
+    ("cf-hqs-n1-noiseless", "cf-hqs-n1-real", 1, "best"),
     ("cf-hqs-n2-noiseless", "cf-hqs-n2-anneal3", 2, "best"),
-    ("cf-hqs-n3-noiseless", "cf-hqs-n3-anneal5", 3, "best"),
+    ("cf-hqs-n3-noiseless", "cf-hqs-n3-real", 3, "best"),
     ("ss-hqs-n1", "ss-hqs-n1", 1, "model"),
 ]
 # inference settings a model ships with (ModelConfig fields without parameters):
 # * self_ensemble 2: the output is averaged with that of the transposed problem (recon.symmetry),
-#   at twice the time: +0.15 dB on Begonia at N = 3, +0.1 dB on interpolated ψ with noise. The
-#   8-fold average gains more inside the frame (+0.2 dB on bikes_4) but loses on Begonia's
-#   artefact frame; a user can choose it with `lfcam reconstruct --self-ensemble 8`. cf-hqs-n1
-#   and ss-hqs-n1 gain too little for the time (−0.03 / +0.01 dB on Begonia, ≤ +0.08 on crops).
+#   at twice the time: +0.15 dB on Begonia at N = 3, +0.1 dB on interpolated ψ with noise.
+#   cf-hqs-n1 and ss-hqs-n1 gain too little for the time (−0.03 / +0.01 dB on Begonia).
+# * self_ensemble 8 for the noiseless models: all flips and transposes, with only identity and
+#   transpose within recon.symmetry.BORDER_BAND px of the border (where flipped members are worse):
+#   +0.04 dB over 2 members on Begonia at N = 3 (benchmarks/border_band.py), +0.1 on bikes_4; 8× the time
 # * consistency_steps 5, for noiseless shots only: projections onto the shots and [0, 1]
 #   (+0.03 dB on Begonia and on training light fields at N = 2, 3)
-_ENSEMBLE = {"self_ensemble": 2}
-INFERENCE = {name: dict(_ENSEMBLE) for name in (
-    "cf-hqs-n2", "cf-hqs-n3", "cf-hqs-n1-noiseless", "cf-hqs-n2-noiseless", "cf-hqs-n3-noiseless")}
+INFERENCE = {name: {"self_ensemble": 2} for name in ("cf-hqs-n2", "cf-hqs-n3")}
+INFERENCE.update({name: {"self_ensemble": 8} for name in (
+    "cf-hqs-n1-noiseless", "cf-hqs-n2-noiseless", "cf-hqs-n3-noiseless")})
 for _name in ("cf-hqs-n2-noiseless", "cf-hqs-n3-noiseless"):
     INFERENCE[_name]["consistency_steps"] = 5
 INFERENCE_KEYS = ("self_ensemble", "consistency_steps")
@@ -82,6 +84,8 @@ RECIPES = {
     "cf-hqs-n3-ema": "N = 3 only at lr 1e-4 with weight averaging (`optim.ema` 0.999; bf16)",
     "cf-hqs-n1-robust": ("N = 1 only on the same mix at lr 1e-3, 1e-4 from step 14100, with weight averaging "
                          "(`optim.ema` 0.999; bf16)"),
+    **{f"cf-hqs-n{n}-real": (f"N = {n} only on the real light fields alone (no dead leaves, `data.synthetic_share` 0) "
+                             "at lr 1e-4 with weight averaging (fp32)") for n in (1, 2, 3)},
     "cf-hqs-n3-f128-dc": ("the same with the output projected 5 times onto the shots and [0, 1] in training "
                           "(`model.consistency_steps`)"),
 }
@@ -114,6 +118,21 @@ def _number(x: float) -> str:
         return f"{x:g}"
     mantissa, exponent = f"{x:e}".split("e")
     return f"{mantissa.rstrip('0').rstrip('.')}e{int(exponent)}"
+
+
+def data_text(card: dict, run: Path) -> str:
+    """The card's words for the dead-leaves share: this run's, and its parent's where this run
+    had none (a last leg on real light fields alone)."""
+    share = card.get("synthetic_share")
+    if share:
+        return f" + dead leaves, share {share:g}"
+    link = read_lineage(run)
+    parent_cfg = run.parent / link["parent"] / "config.json" if link else None
+    if parent_cfg is None or not parent_cfg.is_file():
+        return ", no dead leaves"
+    parent_share = json.loads(parent_cfg.read_text())["data"].get("synthetic_share")
+    return (f", no dead leaves in this run (its last leg); the runs before it from {link['parent']} "
+            f"on added dead leaves, share {parent_share:g}")
 
 
 def inference_text(settings: dict) -> str:
@@ -207,7 +226,7 @@ def main():
 | parameters | {params:,} |
 | inference cost | {gflop:.0f} GFLOP per 376×541 light field (convolutions) |
 | trained for | N = {card.get('n_shots')} shot(s), `{card.get('ccm')}` ψ, CFA {card.get('cfa')}, noise {card.get('noise')} |
-| data | {', '.join(card.get('train', []))} (5 real light fields, central 5×5 views) + dead leaves, share {card.get('synthetic_share')} |
+| data | {', '.join(card.get('train', []))} (5 real light fields, central 5×5 views){data_text(card, src)} |
 | steps | {card.get('steps')} (batch {data['batch']}, {data['patch']}×{data['patch']} patches){'; ' + lineage(run) if lineage(run) else ''} |
 | wall time | {card.get('hours'):.2f} h of training |
 | hardware | one CPU thread ({platform.processor() or platform.machine()}), sharing a 2-core machine{bf16_note} |

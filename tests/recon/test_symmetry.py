@@ -5,7 +5,8 @@ import torch
 from optics import cfa, modulation
 from optics.layout import channels_to_lf, lf_to_channels, psi_to_channels
 from optics.sensing import SensingOperator
-from recon.symmetry import SYMMETRIES, self_ensemble, transform_channels, transform_shots
+from recon import symmetry
+from recon.symmetry import SYMMETRIES, member_weight, self_ensemble, transform_channels, transform_shots
 from recon.unrolled import ModelConfig, UnrolledHQS
 
 VIEWS = (5, 5)
@@ -55,22 +56,52 @@ def test_the_ensembles_are_subgroups(size):
             assert any(torch.equal(gh, m) for m in members)
 
 
-def test_the_eight_fold_ensemble_makes_the_model_exactly_equivariant():
+@pytest.mark.parametrize("band", [0, 2])
+def test_the_eight_fold_ensemble_makes_the_model_exactly_equivariant(band, monkeypatch):
+    """With no border band everywhere; with one, everywhere but within the band."""
+    monkeypatch.setattr(symmetry, "BORDER_BAND", band)
     shots, psi, _ = _problem(N=1, H=11, W=13)   # odd sizes: every flip uses the whole frame
     torch.manual_seed(0)
     plain = UnrolledHQS(ModelConfig(iterations=2, features=8))
     ensemble = UnrolledHQS(ModelConfig(iterations=2, features=8, self_ensemble=8))
     ensemble.load_state_dict(plain.state_dict())   # parameter-free: the same weights fit
+    inner = (slice(band, -band or None),) * 2
 
-    def gap(model, g):
+    def gap(model, g, region=(slice(None),) * 2):
         with torch.no_grad():
             moved = model(transform_shots(shots, g), transform_channels(psi, g, VIEWS))
-            return (moved - transform_channels(model(shots, psi), g, VIEWS)).abs().max().item()
+            err = (moved - transform_channels(model(shots, psi), g, VIEWS)).abs()
+            return err[..., region[0], region[1]].max().item()
 
     for g in SYMMETRIES[1:]:
-        assert gap(ensemble, g) < 1e-5
+        assert gap(ensemble, g, inner) < 1e-5
     # an untrained network is far from equivariant, so the check above has teeth
     assert max(gap(plain, g) for g in SYMMETRIES[1:]) > 1e-3
+    if band:   # in the band only identity and transpose count: the flips are not averaged out
+        assert max(gap(ensemble, g) for g in SYMMETRIES[1:]) > 1e-4
+
+
+def test_within_the_border_band_only_identity_and_transpose_count():
+    """Members that return their own index show which of them each pixel's mean is taken over."""
+    H, W, band = 9, 12, 2
+    _, psi, _ = _problem(N=1, H=H, W=W)
+    shots = torch.zeros(1, 1, H, W)
+    calls = []
+
+    def f(I, p):
+        calls.append(len(calls))
+        # a constant per member is invariant under every symmetry
+        return torch.full((1, 75, *I.shape[-2:]), float(2 ** len(calls)))
+
+    out = self_ensemble(f, shots, psi, VIEWS, 8, border_band=band)[0, 0]
+    # in the band: the mean of members 0 and 1 (2 and 4); inside: of all 8 (2 ... 256)
+    assert torch.allclose(out[:band], torch.full((band, W), 3.0))
+    assert torch.allclose(out[:, -band:], torch.full((H, band), 3.0))
+    assert torch.allclose(out[band:-band, band:-band], torch.tensor(sum(2.0 ** k for k in range(1, 9)) / 8))
+    assert torch.equal(member_weight((False, False, True), 5, 5, band), torch.ones(5, 5))
+    assert member_weight((True, False, False), 5, 5, band).sum() == 1     # only the centre of 5x5
+    with pytest.raises(ValueError, match="border_band"):
+        self_ensemble(f, shots, psi, VIEWS, 8, border_band=-1)
 
 
 @pytest.mark.parametrize("H, W", [(10, 14), (11, 12)])

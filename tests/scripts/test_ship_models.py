@@ -43,3 +43,16 @@ def test_every_inference_setting_is_a_parameter_free_model_setting_and_is_descri
         UnrolledHQS(ModelConfig(iterations=1, features=2, **settings))    # known fields, valid values
         text = inference_text(settings)
         assert all(f"`{key}`" in text for key in settings)
+
+
+def test_a_card_says_when_a_run_had_no_dead_leaves_and_what_its_parent_had(tmp_path):
+    import json
+    from ship_models import data_text
+    _run(tmp_path, "mix")
+    (tmp_path / "mix" / "config.json").write_text(json.dumps({"data": {"synthetic_share": 0.25}}))
+    _run(tmp_path, "real", "mix", 500, 1.0)
+    assert data_text({"synthetic_share": 0.25}, tmp_path / "mix") == " + dead leaves, share 0.25"
+    text = data_text({"synthetic_share": 0.0}, tmp_path / "real")
+    assert "no dead leaves in this run" in text and "from mix" in text and text.endswith("share 0.25")
+    _run(tmp_path, "scratch")        # no parent to ask
+    assert data_text({"synthetic_share": 0}, tmp_path / "scratch") == ", no dead leaves"
