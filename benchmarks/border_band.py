@@ -9,7 +9,10 @@ prints
   colours) and inside them;
 * the 8-member ensemble's PSNR (and without the 1-pixel frame) for each band width in
   ``--bands``, after the model's own consistency steps and clip; the 2-member ensemble for
-  reference.
+  reference;
+* with ``--consistency-steps``, the 8-member ensemble at the default band
+  (``recon.symmetry.BORDER_BAND``) after each of these numbers of consistency steps instead (0:
+  clipped only), to choose the model's ``consistency_steps``.
 
     .venv/bin/python benchmarks/border_band.py --model cf-hqs-n3-noiseless --shots 3
 
@@ -47,6 +50,8 @@ def main() -> None:
     ap.add_argument("--model", default="cf-hqs-n3-noiseless", help="shipped model name or weights file")
     ap.add_argument("--shots", type=int, default=3)
     ap.add_argument("--bands", type=int, nargs="+", default=list(range(9)))
+    ap.add_argument("--consistency-steps", type=int, nargs="*", default=[],
+                    help="also print the default band's PSNR after each of these numbers of consistency steps")
     ap.add_argument("--threads", type=int, default=1)
     a = ap.parse_args()
     torch.set_num_threads(a.threads)
@@ -73,9 +78,9 @@ def main() -> None:
         it = iter(outputs)
         return lambda I_g, psi_g: next(it)
 
-    def finish(V: torch.Tensor) -> np.ndarray:
+    def finish(V: torch.Tensor, steps: int = c.consistency_steps) -> np.ndarray:
         with torch.no_grad():
-            V = op.project_onto_shots(V, I, c.consistency_steps) if c.consistency_steps else V.clamp(0, 1)
+            V = op.project_onto_shots(V, I, steps) if steps else V.clamp(0, 1)
         return channels_to_lf(V[0], c.views).numpy()
 
     self_ensemble(record, I, psi, c.views, 8, c.colours, border_band=0)
@@ -99,6 +104,10 @@ def main() -> None:
     for band in a.bands:
         rec = finish(self_ensemble(replay(), I, psi, c.views, 8, c.colours, border_band=band))
         print(f"{f'8 members, border band {band}':<34s} {psnr(rec, val.truth):.3f} / "
+              f"{psnr(rec, val.truth, 1):.3f}", flush=True)
+    for steps in a.consistency_steps:
+        rec = finish(self_ensemble(replay(), I, psi, c.views, 8, c.colours), steps)
+        print(f"{f'8 members, {steps} consistency steps':<34s} {psnr(rec, val.truth):.3f} / "
               f"{psnr(rec, val.truth, 1):.3f}", flush=True)
 
 

@@ -19,6 +19,7 @@ import csv
 import json
 import math
 import os
+import sys
 import time
 import tomllib
 from dataclasses import dataclass, field, fields
@@ -367,12 +368,39 @@ def _stop_signals_interrupt() -> None:
     signal.signal(signal.SIGINT, stop)
 
 
+def cpu_has_native_bf16(cpuinfo: str | None = None) -> bool | None:
+    """Whether this CPU computes bf16 in hardware (AMX or AVX512-BF16), from ``/proc/cpuinfo``'s
+    flags (or the text ``cpuinfo``); None where that cannot be read."""
+    if cpuinfo is None:
+        try:
+            cpuinfo = Path("/proc/cpuinfo").read_text()
+        except OSError:
+            return None
+    flags = {f for line in cpuinfo.splitlines() if line.startswith("flags") for f in line.split(":", 1)[1].split()}
+    if not flags:
+        return None
+    return bool(flags & {"amx_bf16", "avx512_bf16"})
+
+
+def precision_warning(cfg: TrainConfig, cpuinfo: str | None = None) -> str | None:
+    """A warning when ``run.precision = "bf16"`` would run emulated on this CPU: on a 2-core AMD
+    EPYC with AVX2 only, a step of the F = 48 model took ~30 s in bf16 against ~1.6 s in fp32."""
+    if cfg.run.precision != "bf16" or not cfg.run.device.startswith("cpu"):
+        return None
+    if cpu_has_native_bf16(cpuinfo) is not False:
+        return None
+    return ("run.precision = \"bf16\" on a CPU without AMX or AVX512-BF16: bf16 is emulated here, "
+            "~20x slower than fp32; pass --set 'run.precision=\"fp32\"'")
+
+
 def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, init: str | None = None) -> Path:
     """Train per ``cfg``; returns the output folder. ``init`` warm-starts from a model file."""
     _stop_signals_interrupt()
     rank, world = _dist_info()
     torch.set_num_threads(cfg.run.threads)
     device = cfg.run.device
+    if rank == 0 and (warning := precision_warning(cfg)):
+        print(f"lfcam train: warning: {warning}", file=sys.stderr)
     if world > 1:
         import torch.distributed as dist
         dist.init_process_group("nccl" if device.startswith("cuda") else "gloo")

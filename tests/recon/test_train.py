@@ -297,3 +297,16 @@ def test_bf16_training_follows_fp32_and_resumes_exactly(tmp_path, tiny_cfg):
 def test_unknown_precision_is_refused(tmp_path, capsys, tiny_cfg):
     assert main(["train", str(tiny_cfg(tmp_path, "p")), "--set", "run.precision='fp8'", "--no-progress"]) != 0
     assert "run.precision must be one of fp32, bf16" in capsys.readouterr().err
+
+
+def test_bf16_on_a_cpu_without_hardware_bf16_is_warned_about(tmp_path, tiny_cfg, capsys):
+    from recon.train import cpu_has_native_bf16, precision_warning
+    amx = "processor\t: 0\nflags\t\t: fpu sse avx2 avx512f amx_bf16 amx_tile\n"
+    avx2 = "processor\t: 0\nflags\t\t: fpu sse avx2 fma\n"
+    assert cpu_has_native_bf16(amx) is True
+    assert cpu_has_native_bf16(avx2) is False
+    assert cpu_has_native_bf16("no flags here") is None       # unknown: no warning
+    cfg = load_config(tiny_cfg(tmp_path, "w"), ["run.precision='bf16'"])
+    assert "emulated" in precision_warning(cfg, avx2) and "fp32" in precision_warning(cfg, avx2)
+    assert precision_warning(cfg, amx) is None and precision_warning(cfg, "") is None
+    assert precision_warning(load_config(tiny_cfg(tmp_path, "f"), []), avx2) is None    # fp32: nothing to say
