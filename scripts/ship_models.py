@@ -35,9 +35,9 @@ SHIPS = [  # shipped name, run, N it is validated at, weights file of the run ("
     # N-specialist forks of the (bf16) noiseless N = 2, 3 mainline, each at its best validation. For
     # N = 1 its prior, trained 4× longer, transfers (+2 dB over cf-hqs-n1, whose own run had stalled
     # at 25.2 dB), but not to interpolated ψ
-    # The last leg of cf-hqs-n1/n3-noiseless is on real light fields alone (no dead leaves)
+    # The last leg of each -noiseless model is on real light fields alone (no dead leaves)
     ("cf-hqs-n1-noiseless", "cf-hqs-n1-real", 1, "best"),
-    ("cf-hqs-n2-noiseless", "cf-hqs-n2-anneal3", 2, "best"),
+    ("cf-hqs-n2-noiseless", "cf-hqs-n2-real", 2, "best"),
     ("cf-hqs-n3-noiseless", "cf-hqs-n3-real", 3, "best"),
     ("ss-hqs-n1", "ss-hqs-n1", 1, "model"),
 ]
@@ -154,13 +154,13 @@ _NOISELESS_ONLY = ("| limits | trained noiseless on independent ψ only: {}; use
                    "low-noise captures, cf-hqs-nN otherwise |\n")
 WARNINGS = {
     name: _NOISELESS_ONLY.format(
-        "with interpolated-model ψ and sensor noise it collapses (12.0 dB against 28.6 for cf-hqs-n3 on a "
-        "128×128 Begonia crop at N = 3, docs/results/robustness_n3_2026-12-16_session7.txt)")
+        "with interpolated-model ψ and sensor noise it collapses (12.2 dB against 28.6 for cf-hqs-n3 on a "
+        "128×128 Begonia crop at N = 3, docs/results/robustness_n3_2026-12-17_session9.txt)")
     for name in ("cf-hqs-n2-noiseless", "cf-hqs-n3-noiseless")
 }
 WARNINGS["cf-hqs-n1-noiseless"] = _NOISELESS_ONLY.format(
     "with interpolated-model ψ it collapses even without noise (13.4 dB against 28.1 for cf-hqs-n1 on a "
-    "128×128 Begonia crop, docs/results/robustness_n1_2026-12-16_session7.txt)")
+    "128×128 Begonia crop, docs/results/robustness_n1_2026-12-17_session9.txt)")
 
 
 def main():
