@@ -87,6 +87,7 @@ RECIPES = {
                          "(`optim.ema` 0.999; bf16)"),
     **{f"cf-hqs-n{n}-real": (f"N = {n} only on the real light fields alone (no dead leaves, `data.synthetic_share` 0) "
                              "at lr 1e-4 with weight averaging (fp32)") for n in (1, 2, 3)},
+    "cf-hqs-n23-real": "the same on the real light fields alone (no dead leaves, `data.synthetic_share` 0; fp32)",
     "cf-hqs-n3-f128-dc": ("the same with the output projected 5 times onto the shots and [0, 1] in training "
                           "(`model.consistency_steps`)"),
 }
