@@ -31,7 +31,7 @@ from optics.layout import channels_to_lf, psi_to_channels
 from optics.sensing import SensingOperator
 from recon.metrics import psnr
 from recon.models import load_model
-from recon.symmetry import SYMMETRIES, self_ensemble, transform_channels
+from recon.symmetry import SYMMETRIES, self_ensemble, symmetry_label, transform_channels
 from recon.train import Validator
 
 
@@ -94,7 +94,7 @@ def main() -> None:
         full = torch.full((1, back.shape[1], H, W), float("nan"))
         full[..., :back.shape[-2], :back.shape[-1]] = back
         e = border_errors(channels_to_lf(full[0], c.views).numpy(), val.truth)
-        label = ", ".join(n for n, on in zip(("flip rows", "flip columns", "transpose"), g) if on) or "identity"
+        label = symmetry_label(g)
         print(f"{label:<34s} " + " ".join(f"{1e3 * v:7.2f}" if np.isfinite(v) else f"{'-':>7s}"
                                           for v in e.values()))
 

@@ -24,7 +24,7 @@ import torch
 from optics.cfa import BAYER_PHASES
 from recon.methods import make_method
 from recon.metrics import psnr
-from recon.symmetry import ENSEMBLE_SIZES, SYMMETRIES, transform_channels, transform_shots
+from recon.symmetry import ENSEMBLE_SIZES, SYMMETRIES, symmetry_label, transform_channels, transform_shots
 from recon.tiling import reconstruct_tiled
 from recon.train import Validator
 
@@ -64,7 +64,7 @@ def main() -> None:
     method.model.config.self_ensemble = 1
     for g in SYMMETRIES:
         rec = run(Transformed(method, g, views), val)
-        label = ", ".join(n for n, on in zip(("flip rows", "flip columns", "transpose"), g) if on) or "identity"
+        label = symmetry_label(g)
         print(f"{label:<34s} {psnr(rec, val.truth):.2f} dB ({psnr(rec, val.truth, 1):.2f} without the frame)",
               flush=True)
     # the product's self-ensemble (recon.symmetry: flips of even axes keep the Bayer phase)

@@ -81,6 +81,11 @@ def transform_channels(x: torch.Tensor, g: Symmetry, views: tuple[int, int], col
     return y.reshape(*lead, C, y.shape[-2], y.shape[-1])
 
 
+def symmetry_label(g: Symmetry) -> str:
+    """A symmetry in words: ``"flip rows, transpose"``, or ``"identity"``."""
+    return ", ".join(n for n, on in zip(("flip rows", "flip columns", "transpose"), g) if on) or "identity"
+
+
 def check_ensemble_size(size: int) -> None:
     """Raise ValueError unless ``size`` is one of :data:`ENSEMBLE_SIZES` (the subgroups)."""
     if size not in ENSEMBLE_SIZES:
@@ -113,8 +118,8 @@ def self_ensemble(f: Callable[[torch.Tensor, torch.Tensor], torch.Tensor], I: to
     pixel (:func:`phase_preserving_size`), so that the network sees the Bayer pattern in the phase
     it was trained on; that pixel is averaged over the other members. Within ``border_band``
     pixels of the image border (default :data:`BORDER_BAND`) only the unflipped members count
-    (:func:`member_weight`); with ``border_band = 0`` the mean is equivariant under the whole subgroup. Costs ``size`` calls
-    of ``f``; holds two extra light fields.
+    (:func:`member_weight`); with ``border_band = 0`` the mean is equivariant under the whole
+    subgroup. Costs ``size`` calls of ``f``; holds two extra light fields.
     """
     check_ensemble_size(size)
     border_band = BORDER_BAND if border_band is None else border_band

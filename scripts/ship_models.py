@@ -52,10 +52,7 @@ SHIPS = [  # shipped name, run, N it is validated at, weights file of the run ("
 #   (+0.03 dB on Begonia and on training light fields at N = 2, 3; +0.012 at N = 1,
 #   docs/results/border_band_n1_session7-weights_2026-12-17.txt)
 INFERENCE = {name: {"self_ensemble": 2} for name in ("cf-hqs-n2", "cf-hqs-n3")}
-INFERENCE.update({name: {"self_ensemble": 8} for name in (
-    "cf-hqs-n1-noiseless", "cf-hqs-n2-noiseless", "cf-hqs-n3-noiseless")})
-for _name in ("cf-hqs-n1-noiseless", "cf-hqs-n2-noiseless", "cf-hqs-n3-noiseless"):
-    INFERENCE[_name]["consistency_steps"] = 5
+INFERENCE.update({f"cf-hqs-n{n}-noiseless": {"self_ensemble": 8, "consistency_steps": 5} for n in (1, 2, 3)})
 INFERENCE_KEYS = ("self_ensemble", "consistency_steps")
 
 
