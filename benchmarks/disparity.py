@@ -4,7 +4,9 @@
 
 Block matching: 32×32 windows of luma (Hann-weighted) of the central view against its
 right and lower neighbours, sub-pixel shift by OpenCV phase correlation; windows with a weak
-correlation peak (textureless) are dropped. Prints percentiles of |d| in pixels per view.
+correlation peak (textureless) are dropped. Prints percentiles of |d| in pixels per view, and of
+the signed d (positive: a point moves right / down from view to view, as a nearer dead leaf does),
+which says whether a light field's disparities lean one way.
 """
 from __future__ import annotations
 
@@ -37,13 +39,16 @@ def shifts(lf: np.ndarray, win: int = 32, step: int = 24, min_response: float = 
                 out.append(dx)
             if r2 > min_response:
                 out.append(dy)
-    return np.abs(np.array(out))
+    return np.array(out)
 
 
-def report(name: str, d: np.ndarray) -> None:
+def report(name: str, signed: np.ndarray) -> None:
+    d = np.abs(signed)
     p = np.percentile(d, [50, 90, 99]) if d.size else [np.nan] * 3
+    q = np.percentile(signed, [5, 50, 95]) if d.size else [np.nan] * 3
     print(f"{name:<28} windows {d.size:5d}  |d| median {p[0]:.2f}  90% {p[1]:.2f}  99% {p[2]:.2f}  "
-          f"share > 0.5 px {np.mean(d > 0.5):.0%}  > 1.5 px {np.mean(d > 1.5):.0%}")
+          f"share > 0.5 px {np.mean(d > 0.5):.0%}  > 1.5 px {np.mean(d > 1.5):.0%}  "
+          f"signed d 5% {q[0]:+.2f}  median {q[1]:+.2f}  95% {q[2]:+.2f}")
 
 
 def main():

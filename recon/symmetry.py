@@ -81,6 +81,25 @@ def transform_channels(x: torch.Tensor, g: Symmetry, views: tuple[int, int], col
     return y.reshape(*lead, C, y.shape[-2], y.shape[-1])
 
 
+def reverse_views(x: torch.Tensor, views: tuple[int, int], colours: int = 3) -> torch.Tensor:
+    """A light field or ψ in channel layout ``[..., U·V·colours, H, W]`` with the order of its
+    views reversed along both angular axes, the pixels left in place (its own inverse).
+
+    Like the symmetries above it maps one sensing problem onto another exactly (the sensing
+    operator is per pixel), and it negates every disparity. It is not a symmetry of light fields
+    themselves: an occluder keeps covering what is behind it while its disparity says it is behind,
+    so it is left out of the self-ensemble. On Begonia at N = 1 averaging the reversed problem's
+    reconstruction in gains 0.26 dB; on a dead-leaves scene (disparities symmetric, many
+    occlusions) it loses 0.4 dB (benchmarks/view_reversal.py, docs/training.md).
+    """
+    *lead, C, H, W = x.shape
+    U, V = views
+    if C != U * V * colours:
+        raise ValueError(f"{C} channels do not match {U}x{V} views x {colours} colours")
+    n = len(lead)
+    return x.reshape(*lead, U, V, colours, H, W).flip((n, n + 1)).reshape(x.shape)
+
+
 def symmetry_label(g: Symmetry) -> str:
     """A symmetry in words: ``"flip rows, transpose"``, or ``"identity"``."""
     return ", ".join(n for n, on in zip(("flip rows", "flip columns", "transpose"), g) if on) or "identity"

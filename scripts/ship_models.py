@@ -36,7 +36,7 @@ SHIPS = [  # shipped name, run, N it is validated at, weights file of the run ("
     # N = 1 its prior, trained 4× longer, transfers (+2 dB over cf-hqs-n1, whose own run had stalled
     # at 25.2 dB), but not to interpolated ψ
     # The last leg of each -noiseless model is on real light fields alone (no dead leaves)
-    ("cf-hqs-n1-noiseless", "cf-hqs-n1-real", 1, "best"),
+    ("cf-hqs-n1-noiseless", "cf-hqs-n1-real-aw", 1, "best"),
     ("cf-hqs-n2-noiseless", "cf-hqs-n2-real", 2, "best"),
     ("cf-hqs-n3-noiseless", "cf-hqs-n3-real", 3, "best"),
     ("ss-hqs-n1", "ss-hqs-n1", 1, "model"),
@@ -85,6 +85,11 @@ RECIPES = {
     **{f"cf-hqs-n{n}-real": (f"N = {n} only on the real light fields alone (no dead leaves, `data.synthetic_share` 0) "
                              "at lr 1e-4 with weight averaging (fp32)") for n in (1, 2, 3)},
     "cf-hqs-n23-real": "the same on the real light fields alone (no dead leaves, `data.synthetic_share` 0; fp32)",
+    "cf-hqs-n1-real-aw": ("the same with each real patch from a random 5×5 window of the grid less its outer ring "
+                          "(`data.angular_windows`)"),
+    "cf-hqs-n1-real2": ("N = 1 only at lr 1e-3, 1e-4 from step 24162, on the real light fields alone with weight "
+                        "averaging (fp32)"),
+    "cf-hqs-n3-real2": "N = 3 only at lr 1e-4, on the real light fields alone with weight averaging (fp32)",
     "cf-hqs-n3-f128-dc": ("the same with the output projected 5 times onto the shots and [0, 1] in training "
                           "(`model.consistency_steps`)"),
 }
@@ -120,18 +125,25 @@ def _number(x: float) -> str:
 
 
 def data_text(card: dict, run: Path) -> str:
-    """The card's words for the dead-leaves share: this run's, and its parent's where this run
-    had none (a last leg on real light fields alone)."""
+    """The card's words for the dead-leaves share: this run's, or, for a run without dead leaves,
+    the share of the latest run before it in its lineage that had some (its last legs were on
+    real light fields alone)."""
     share = card.get("synthetic_share")
     if share:
         return f" + dead leaves, share {share:g}"
-    link = read_lineage(run)
-    parent_cfg = run.parent / link["parent"] / "config.json" if link else None
-    if parent_cfg is None or not parent_cfg.is_file():
-        return ", no dead leaves"
-    parent_share = json.loads(parent_cfg.read_text())["data"].get("synthetic_share")
-    return (f", no dead leaves in this run (its last leg); the runs before it from {link['parent']} "
-            f"on added dead leaves, share {parent_share:g}")
+    first_real, node = None, run
+    while (link := read_lineage(node)) is not None:
+        parent = node.parent / link["parent"]
+        parent_cfg = parent / "config.json"
+        if not parent_cfg.is_file():
+            break
+        parent_share = json.loads(parent_cfg.read_text())["data"].get("synthetic_share")
+        if parent_share:
+            legs = "this run (its last leg)" if first_real is None else f"its last legs (from {first_real} on)"
+            return (f", no dead leaves in {legs}; the runs before it from {link['parent']} "
+                    f"on added dead leaves, share {parent_share:g}")
+        first_real, node = link["parent"], parent
+    return ", no dead leaves"
 
 
 def inference_text(settings: dict) -> str:
@@ -157,8 +169,8 @@ WARNINGS = {
     for name in ("cf-hqs-n2-noiseless", "cf-hqs-n3-noiseless")
 }
 WARNINGS["cf-hqs-n1-noiseless"] = _NOISELESS_ONLY.format(
-    "with interpolated-model ψ it collapses even without noise (13.4 dB against 28.1 for cf-hqs-n1 on a "
-    "128×128 Begonia crop, docs/results/robustness_n1_2026-12-17_session9.txt)")
+    "with interpolated-model ψ it collapses even without noise (13.3 dB against 28.1 for cf-hqs-n1 on a "
+    "128×128 Begonia crop, docs/results/robustness_n1_2026-12-17_session10.txt)")
 
 
 def main():

@@ -6,7 +6,8 @@ from optics import cfa, modulation
 from optics.layout import channels_to_lf, lf_to_channels, psi_to_channels
 from optics.sensing import SensingOperator
 from recon import symmetry
-from recon.symmetry import SYMMETRIES, member_weight, self_ensemble, transform_channels, transform_shots
+from recon.symmetry import (SYMMETRIES, member_weight, reverse_views, self_ensemble, transform_channels,
+                            transform_shots)
 from recon.unrolled import ModelConfig, UnrolledHQS
 
 VIEWS = (5, 5)
@@ -44,6 +45,20 @@ def test_a_symmetry_maps_the_sensing_problem_onto_another(g):
     assert torch.allclose(transform_channels(psi, g, VIEWS), gpsi)
     lhs = SensingOperator(gpsi).A(transform_channels(lf, g, VIEWS))
     assert torch.allclose(lhs, transform_shots(shots, g), atol=1e-6)
+
+
+def test_reversing_the_views_keeps_the_shots_and_negates_the_disparity():
+    shots, psi, lf = _problem()
+    assert torch.allclose(SensingOperator(reverse_views(psi, VIEWS)).A(reverse_views(lf, VIEWS)), shots, atol=1e-6)
+    assert torch.equal(reverse_views(reverse_views(lf, VIEWS), VIEWS), lf)
+    # a scene moving +1 px per view step to the right moves 1 px to the left once reversed
+    scene = torch.rand(5, 20)
+    moving = torch.stack([torch.stack([scene.roll(v - 2, dims=1)] * 3) for u in range(5) for v in range(5)])
+    rev = channels_to_lf(reverse_views(moving.reshape(1, 75, 5, 20), VIEWS)[0], VIEWS)
+    for v in range(5):
+        assert torch.equal(rev[2, v, :, :, 0], scene.roll(2 - v, dims=1))
+    with pytest.raises(ValueError, match="channels"):
+        reverse_views(torch.zeros(1, 74, 4, 4), VIEWS)
 
 
 @pytest.mark.parametrize("size", [2, 4, 8])

@@ -54,5 +54,10 @@ def test_a_card_says_when_a_run_had_no_dead_leaves_and_what_its_parent_had(tmp_p
     assert data_text({"synthetic_share": 0.25}, tmp_path / "mix") == " + dead leaves, share 0.25"
     text = data_text({"synthetic_share": 0.0}, tmp_path / "real")
     assert "no dead leaves in this run" in text and "from mix" in text and text.endswith("share 0.25")
+    # a second real-only leg names the first one and still finds the share before it
+    (tmp_path / "real" / "config.json").write_text(json.dumps({"data": {"synthetic_share": 0}}))
+    _run(tmp_path, "real2", "real", 900, 2.0)
+    text = data_text({"synthetic_share": 0.0}, tmp_path / "real2")
+    assert "last legs (from real on)" in text and "from mix" in text and text.endswith("share 0.25")
     _run(tmp_path, "scratch")        # no parent to ask
     assert data_text({"synthetic_share": 0}, tmp_path / "scratch") == ", no dead leaves"
