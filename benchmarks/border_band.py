@@ -78,9 +78,9 @@ def main() -> None:
         it = iter(outputs)
         return lambda I_g, psi_g: next(it)
 
-    def finish(V: torch.Tensor, steps: int = c.consistency_steps) -> np.ndarray:
+    def finish(V: torch.Tensor, steps: int | None = None) -> np.ndarray:
         with torch.no_grad():
-            V = op.project_onto_shots(V, I, steps) if steps else V.clamp(0, 1)
+            V = model.finish(op, V, I, steps)
         return channels_to_lf(V[0], c.views).numpy()
 
     self_ensemble(record, I, psi, c.views, 8, c.colours, border_band=0)

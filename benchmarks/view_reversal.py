@@ -75,7 +75,7 @@ def main() -> None:
         def score(*members: torch.Tensor) -> str:
             V = sum(members) / len(members)
             with torch.no_grad():
-                V = op.project_onto_shots(V, I, c.consistency_steps) if c.consistency_steps else V.clamp(0, 1)
+                V = model.finish(op, V, I)
             rec = channels_to_lf(V[0], c.views).numpy()
             return f"{psnr(rec, truth):.3f} / {psnr(rec, truth, 1):.3f}"
 

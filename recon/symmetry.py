@@ -60,6 +60,15 @@ def _apply(x: torch.Tensor, g: Symmetry, spatial: tuple[int, int], angular: tupl
     return flips(swap(x)) if inverse else swap(flips(x))
 
 
+def _split_views(x: torch.Tensor, views: tuple[int, int], colours: int) -> tuple[torch.Tensor, int]:
+    """``x [..., U·V·colours, H, W]`` as ``[..., U, V, colours, H, W]``, and the number of leading axes."""
+    *lead, C, H, W = x.shape
+    U, V = views
+    if C != U * V * colours:
+        raise ValueError(f"{C} channels do not match {U}x{V} views x {colours} colours")
+    return x.reshape(*lead, U, V, colours, H, W), len(lead)
+
+
 def transform_shots(I: torch.Tensor, g: Symmetry, inverse: bool = False) -> torch.Tensor:
     """Shots ``[..., H, W]`` under ``g`` (or its inverse): spatial axes only."""
     return _apply(I, g, (I.dim() - 2, I.dim() - 1), None, inverse)
@@ -69,16 +78,11 @@ def transform_channels(x: torch.Tensor, g: Symmetry, views: tuple[int, int], col
                        inverse: bool = False) -> torch.Tensor:
     """A light field or ψ in channel layout ``[..., U·V·colours, H, W]`` (channels ordered
     (u, v, colour)) under ``g``: spatial and angular axes together."""
-    *lead, C, H, W = x.shape
-    U, V = views
-    if C != U * V * colours:
-        raise ValueError(f"{C} channels do not match {U}x{V} views x {colours} colours")
-    if g[2] and U != V:
-        raise ValueError(f"a transpose needs square views, not {U}x{V}")
-    n = len(lead)
-    y = x.reshape(*lead, U, V, colours, H, W)
+    y, n = _split_views(x, views, colours)
+    if g[2] and views[0] != views[1]:
+        raise ValueError(f"a transpose needs square views, not {views[0]}x{views[1]}")
     y = _apply(y, g, (n + 3, n + 4), (n, n + 1), inverse)
-    return y.reshape(*lead, C, y.shape[-2], y.shape[-1])
+    return y.reshape(*x.shape[:-2], y.shape[-2], y.shape[-1])
 
 
 def reverse_views(x: torch.Tensor, views: tuple[int, int], colours: int = 3) -> torch.Tensor:
@@ -92,12 +96,8 @@ def reverse_views(x: torch.Tensor, views: tuple[int, int], colours: int = 3) -> 
     reconstruction in gains 0.26 dB; on a dead-leaves scene (disparities symmetric, many
     occlusions) it loses 0.4 dB (benchmarks/view_reversal.py, docs/training.md).
     """
-    *lead, C, H, W = x.shape
-    U, V = views
-    if C != U * V * colours:
-        raise ValueError(f"{C} channels do not match {U}x{V} views x {colours} colours")
-    n = len(lead)
-    return x.reshape(*lead, U, V, colours, H, W).flip((n, n + 1)).reshape(x.shape)
+    y, n = _split_views(x, views, colours)
+    return y.flip((n, n + 1)).reshape(x.shape)
 
 
 def symmetry_label(g: Symmetry) -> str:

@@ -116,8 +116,16 @@ class UnrolledHQS(nn.Module):
                               I, psi, c.views, c.self_ensemble, c.colours)
         else:
             V = self.iterate(op, I)
-        if c.consistency_steps:
-            return op.project_onto_shots(V, I, c.consistency_steps)
+        return self.finish(op, V, I, clip=clip)
+
+    def finish(self, op: SensingOperator, V: torch.Tensor, I: torch.Tensor, steps: int | None = None,
+               clip: bool = True) -> torch.Tensor:
+        """The output from ``V [B, C, H, W]`` (V_K, or its self-ensemble mean): projected ``steps``
+        times (default: the model's ``consistency_steps``) onto the shots ``I`` of ``op`` and
+        [0, 1]; with no steps, clipped to [0, 1] (unless ``clip`` is False)."""
+        steps = self.config.consistency_steps if steps is None else steps
+        if steps:
+            return op.project_onto_shots(V, I, steps)
         return V.clamp(0, 1) if clip else V
 
     def iterate(self, op: SensingOperator, I: torch.Tensor) -> torch.Tensor:
