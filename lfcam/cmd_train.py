@@ -26,7 +26,9 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--device", help="cpu or cuda (run.device)")
     p.add_argument("--threads", type=int, help="CPU threads (run.threads)")
     p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.safetensors")
-    p.add_argument("--init", help="warm-start the weights from a model file or shipped model name")
+    p.add_argument("--init", help=("warm-start the weights from a model file or shipped model name; it may be "
+                                   "narrower (fewer model.features) or shallower (fewer model.iterations) "
+                                   "than the config, and is then grown into it (recon.unrolled.copy_grown)"))
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 

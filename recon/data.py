@@ -45,6 +45,10 @@ class DataConfig:
     # refocus real patches: add a disparity drawn from U(-shear_max, shear_max) px per view step
     # (a shear of the light field, as if the main lens focused elsewhere); 0 leaves them as captured
     shear_max: float = 0.0
+    # leave each pixel of a training shot out with this probability (its shot value and ψ set to
+    # 0, as for a dead pixel); the target keeps it, so the network learns to fill such pixels in,
+    # which zero-shot self-supervision (recon.adapt) needs: it holds pixels of the user's shot out
+    pixel_dropout: float = 0.0
 
 
 def load_training_grid(path: Path, views: tuple[int, int], angular_windows: bool) -> np.ndarray:
@@ -189,10 +193,11 @@ def _draw(choices: list[str], generator: torch.Generator) -> str:
 
 
 def simulate_batch(lf: torch.Tensor, n_shots: int, ccm: str | list[str], cfa_spec: str,
-                   noise_spec: str | list[str], generator: torch.Generator) -> dict:
+                   noise_spec: str | list[str], generator: torch.Generator, pixel_dropout: float = 0.0) -> dict:
     """Draw ψ per sample, render the shots (Eq. 5) and corrupt them (Eq. 37) if asked.
 
     ``ccm`` and ``noise_spec`` may be lists: each sample draws its CCM model and noise level.
+    ``pixel_dropout``: probability that a pixel is left out of the shots and ψ (both zeroed there).
     ``lf [B, U, V, h, w, 3]`` → ``{"lf": [B, C, h, w], "psi": [B, N, C, h, w], "shots": [B, N, h, w]}``.
     """
     B, U, V, h, w, _ = lf.shape
@@ -211,4 +216,7 @@ def simulate_batch(lf: torch.Tensor, n_shots: int, ccm: str | list[str], cfa_spe
             sensor = noise.parse(_draw(noises, generator))
             noisy.append(shots[b] if sensor is None else noise.approx(shots[b] * f, sensor, generator) / f)
         shots = torch.stack(noisy)
+    if pixel_dropout > 0:
+        keep = (torch.rand(B, 1, h, w, generator=generator) >= pixel_dropout).to(shots.dtype)
+        shots, psi = shots * keep, psi * keep[:, :, None]
     return {"lf": target, "psi": psi, "shots": shots}

@@ -40,7 +40,7 @@ from recon.data import DataConfig, PatchSampler, as_choices, simulate_batch
 from recon.metrics import psnr
 from recon.models import model_card, save_model
 from recon.tiling import reconstruct_tiled
-from recon.unrolled import ModelConfig, UnrolledHQS, copy_widened
+from recon.unrolled import ModelConfig, UnrolledHQS, copy_grown
 
 
 @dataclass
@@ -303,7 +303,7 @@ def train_step(net: torch.nn.Module, model: UnrolledHQS, opt: torch.optim.Optimi
     ``net`` is what the forward pass runs (``model`` itself, or its DDP wrapper); clipping and
     the μ projection act on ``model``'s parameters."""
     lf = torch.from_numpy(np.stack([sampler.patch() for _ in range(cfg.data.batch)]))
-    b = simulate_batch(lf, n_shots, cfg.data.ccm, cfg.data.cfa, cfg.data.noise, gen)
+    b = simulate_batch(lf, n_shots, cfg.data.ccm, cfg.data.cfa, cfg.data.noise, gen, cfg.data.pixel_dropout)
     with torch.autocast(torch.device(device).type, dtype=torch.bfloat16, enabled=cfg.run.precision == "bf16"):
         pred = net(b["shots"].to(device), b["psi"].to(device))
     loss = F.l1_loss(pred.float(), b["lf"].to(device))
@@ -421,7 +421,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, init: s
     if init:
         from recon.models import load_model, model_card, resolve
         try:
-            copy_widened(load_model(init), model)   # the same size: a plain copy
+            copy_grown(load_model(init), model)   # the same size: a plain copy
         except ValueError as e:
             raise ConfigError(f"--init {init}: {e}") from None
         if rank == 0:
@@ -596,6 +596,7 @@ def _card(cfg: TrainConfig, state: dict) -> dict:
     return {"steps": state["step"], "hours": round(state["hours"], 4), "train": d.train,
             "synthetic_share": d.synthetic_share, "synthetic_textures": d.synthetic_textures,
             "angular_windows": d.angular_windows, "shear_max": d.shear_max, "n_shots": d.n_shots,
+            **({"pixel_dropout": d.pixel_dropout} if d.pixel_dropout else {}),
             "ccm": d.ccm, "cfa": d.cfa, "noise": d.noise, **({"ema": cfg.optim.ema} if cfg.optim.ema else {})}
 
 

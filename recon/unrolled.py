@@ -173,38 +173,53 @@ WIDENABLE_PRIORS = ("conv2d", "multiscale")
 
 
 @torch.no_grad()
-def copy_widened(source: UnrolledHQS, target: UnrolledHQS) -> None:
-    """Load a narrower trained model into ``target`` so that it computes the same function.
+def copy_grown(source: UnrolledHQS, target: UnrolledHQS) -> None:
+    """Load a smaller trained model into ``target``, wider (more features F) and/or deeper (more
+    iterations K), so that it computes the same function, or nearly (deeper: below).
 
-    ``target`` may have more features F than ``source`` and must agree on everything else. Every
-    convolution's block for the old channels is copied; the weights by which an old channel
-    would read a new one are zeroed, and the new channels keep ``target``'s random init. The new
-    channels are thus computed but read by nothing: the output is unchanged, while their
-    outgoing weights receive gradients at once (``d loss / d w = upstream × activation``), so
-    training grows into the width. μ, δ (and SS-HQS's step sizes) are copied.
+    ``target`` must agree with ``source`` on everything else.
+
+    * Wider: every convolution's block for the old channels is copied; the weights by which an
+      old channel would read a new one are zeroed, and the new channels keep ``target``'s random
+      init. The new channels are thus computed but read by nothing: the output is unchanged,
+      while their outgoing weights receive gradients at once (``d loss / d w = upstream ×
+      activation``), so training grows into the width.
+    * Deeper (closed-form data step only): the extra iterations come after the old ones. Their
+      proximal operators are copies of the last one with δ = 0, so each passes its input through
+      unchanged while δ gets a gradient (``Res_θ(L)``, a trained denoiser's correction) from the
+      first step; their μ is MU_MAX, so each extra data step moves V_K only as far as a data step
+      with μ = 100 does (a nudge towards the shots).
+
+    μ, δ (and SS-HQS's step sizes) of the old iterations are copied.
     """
     s, t = source.config, target.config
-    keys = ("data_step", "iterations", "prior", "layers", "views", "colours")
+    keys = ("data_step", "prior", "layers", "views", "colours")
     differ = [k for k in keys if getattr(s, k) != getattr(t, k)]
-    if differ or t.features < s.features:
-        raise ValueError(f"cannot widen a model into this one: {', '.join(differ) or 'fewer features'} differ "
+    if differ or t.features < s.features or t.iterations < s.iterations:
+        fewer = "fewer features" if t.features < s.features else "fewer iterations"
+        raise ValueError(f"cannot grow a model into this one: {', '.join(differ) or fewer} differ "
                          f"({s.to_json()} → {t.to_json()})")
     if s.features < t.features and s.prior not in WIDENABLE_PRIORS:
         raise ValueError(f"widening is implemented for priors {', '.join(WIDENABLE_PRIORS)}, not {s.prior!r}")
-    src = dict(source.named_modules())
-    for name, m in target.named_modules():
-        if isinstance(m, (nn.Conv2d, nn.ConvTranspose2d)):
-            w_s, w_t = src[name].weight, m.weight
-            # Conv2d weights are [out, in, kh, kw]; ConvTranspose2d weights are [in, out, kh, kw]
-            o, i = (0, 1) if isinstance(m, nn.Conv2d) else (1, 0)
-            O, I = w_s.shape[o], w_s.shape[i]
-            old_out = w_t.narrow(o, 0, O)
-            old_out.zero_()
-            old_out.narrow(i, 0, I).copy_(w_s)
-            if m.bias is not None:
-                m.bias[:O].copy_(src[name].bias)
-    target.mu.copy_(source.mu)
-    for p_t, p_s in zip(target.prox, source.prox):
-        p_t.delta.copy_(p_s.delta)
+    if s.iterations < t.iterations and s.data_step != "closed-form":
+        raise ValueError(f"deepening is implemented for the closed-form data step, not {s.data_step!r}")
+    K = s.iterations
+    for k, p_t in enumerate(target.prox):
+        p_s = source.prox[min(k, K - 1)]
+        src = dict(p_s.named_modules())
+        for name, m in p_t.named_modules():
+            if isinstance(m, (nn.Conv2d, nn.ConvTranspose2d)):
+                w_s, w_t = src[name].weight, m.weight
+                # Conv2d weights are [out, in, kh, kw]; ConvTranspose2d weights are [in, out, kh, kw]
+                o, i = (0, 1) if isinstance(m, nn.Conv2d) else (1, 0)
+                O, I = w_s.shape[o], w_s.shape[i]
+                old_out = w_t.narrow(o, 0, O)
+                old_out.zero_()
+                old_out.narrow(i, 0, I).copy_(w_s)
+                if m.bias is not None:
+                    m.bias[:O].copy_(src[name].bias)
+        p_t.delta.copy_(p_s.delta if k < K else torch.zeros_like(p_s.delta))
+    target.mu[:K].copy_(source.mu)
+    target.mu[K:] = MU_MAX
     if t.data_step == "gradient":
         target.step.copy_(source.step)

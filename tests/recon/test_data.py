@@ -123,3 +123,23 @@ def test_sampler_shears_real_patches_only_when_asked(tmp_path):
 
     assert view_spread(DataConfig(**base)) == 0.0                    # all views equal, as stored
     assert view_spread(DataConfig(**base, shear_max=1.0)) > 0.05      # refocused: views now differ
+
+
+def test_pixel_dropout_leaves_pixels_out_of_shots_and_psi_but_not_the_target():
+    import torch
+
+    from optics.sensing import SensingOperator
+    from recon.data import simulate_batch
+
+    lf = torch.rand(4, 5, 5, 32, 32, 3, generator=torch.Generator().manual_seed(0)) * 0.5 + 0.25
+    full = simulate_batch(lf, 1, "independent", "RGGB", "none", torch.Generator().manual_seed(3))
+    drop = simulate_batch(lf, 1, "independent", "RGGB", "none", torch.Generator().manual_seed(3), pixel_dropout=0.3)
+    assert torch.equal(drop["lf"], full["lf"])
+    out = drop["psi"].abs().sum(dim=2) == 0                     # [B, N, h, w]: pixels with no ψ left
+    assert 0.25 < out.float().mean() < 0.35                      # about the dropout rate
+    assert torch.all(drop["shots"][out] == 0)
+    # every pixel kept is exactly as without dropout, and still explained by the operator
+    assert torch.equal(drop["psi"][~out[:, :, None].expand_as(drop["psi"])],
+                       full["psi"][~out[:, :, None].expand_as(full["psi"])])
+    torch.testing.assert_close(SensingOperator(drop["psi"]).A(drop["lf"]), drop["shots"])
+    assert not (full["psi"].abs().sum(dim=2) == 0).any()        # no dropout: nothing left out

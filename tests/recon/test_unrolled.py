@@ -117,7 +117,7 @@ def test_inference_fast_path_equals_the_autograd_path(N, prior):
 
 @pytest.mark.parametrize("prior", ["conv2d", "multiscale"])
 def test_a_widened_model_computes_what_the_narrow_one_did_and_can_learn_the_width(prior):
-    from recon.unrolled import copy_widened
+    from recon.unrolled import copy_grown
     shots, psi, _ = _batch(N=2, size=16)
     torch.manual_seed(0)
     narrow = UnrolledHQS(ModelConfig(iterations=2, prior=prior, features=6, layers=4))
@@ -127,7 +127,7 @@ def test_a_widened_model_computes_what_the_narrow_one_did_and_can_learn_the_widt
             p.delta.fill_(0.7)
     wide = UnrolledHQS(ModelConfig(iterations=2, prior=prior, features=10, layers=4))
     before = wide(shots, psi, clip=False)
-    copy_widened(narrow, wide)
+    copy_grown(narrow, wide)
     out = wide(shots, psi, clip=False)
     assert torch.allclose(out, narrow(shots, psi, clip=False), atol=1e-5)
     assert not torch.allclose(out, before, atol=1e-3)
@@ -139,16 +139,48 @@ def test_a_widened_model_computes_what_the_narrow_one_did_and_can_learn_the_widt
     assert conv.weight.grad[:6, 6:].abs().sum() > 0
 
 
-def test_widening_refuses_models_that_differ_in_more_than_width():
-    from recon.unrolled import copy_widened
+def test_growing_refuses_models_that_differ_in_more_than_width_and_depth():
+    from recon.unrolled import copy_grown
     small = UnrolledHQS(ModelConfig(iterations=2, features=6, layers=3))
-    with pytest.raises(ValueError, match="iterations"):
-        copy_widened(small, UnrolledHQS(ModelConfig(iterations=3, features=8, layers=3)))
+    with pytest.raises(ValueError, match="layers"):
+        copy_grown(small, UnrolledHQS(ModelConfig(iterations=2, features=6, layers=4)))
+    with pytest.raises(ValueError, match="fewer iterations"):
+        copy_grown(UnrolledHQS(ModelConfig(iterations=3, features=6, layers=3)), small)
+    with pytest.raises(ValueError, match="closed-form"):
+        copy_grown(UnrolledHQS(ModelConfig(iterations=1, data_step="gradient", features=6, layers=3)),
+                   UnrolledHQS(ModelConfig(iterations=2, data_step="gradient", features=6, layers=3)))
     with pytest.raises(ValueError, match="fewer features"):
-        copy_widened(UnrolledHQS(ModelConfig(iterations=2, features=8, layers=3)), small)
+        copy_grown(UnrolledHQS(ModelConfig(iterations=2, features=8, layers=3)), small)
     with pytest.raises(ValueError, match="separable4d"):
-        copy_widened(UnrolledHQS(ModelConfig(iterations=1, prior="separable4d", features=2, layers=2)),
+        copy_grown(UnrolledHQS(ModelConfig(iterations=1, prior="separable4d", features=2, layers=2)),
                      UnrolledHQS(ModelConfig(iterations=1, prior="separable4d", features=3, layers=2)))
+
+
+def test_a_deepened_model_adds_data_steps_at_mu_max_and_can_learn_its_new_priors():
+    from optics.sensing import SensingOperator
+    from recon.unrolled import MU_MAX, copy_grown
+    shots, psi, _ = _batch(N=1, size=16)
+    torch.manual_seed(0)
+    shallow = UnrolledHQS(ModelConfig(iterations=2, features=6, layers=3))
+    with torch.no_grad():
+        shallow.mu.uniform_(0.1, 3)
+        for p in shallow.prox:
+            p.delta.fill_(0.7)
+    deep = UnrolledHQS(ModelConfig(iterations=4, features=8, layers=3))   # deeper and wider at once
+    copy_grown(shallow, deep)
+    with torch.no_grad():
+        op = SensingOperator(psi)
+        expected = shallow.iterate(op, shots)
+        for _ in range(2):          # the extra iterations: a data step at μ = MU_MAX, an identity prox
+            expected = op.data_step(expected, shots, MU_MAX)
+        out = deep.iterate(op, shots)
+    assert torch.allclose(out, expected, atol=1e-5)
+    for k in (2, 3):                # the new priors are copies of the last trained one
+        assert torch.equal(deep.prox[k].residual.convs[0].weight[:6], shallow.prox[1].residual.convs[0].weight)
+    assert float(deep.prox[3].delta) == 0 and float(deep.mu[3]) == MU_MAX
+    # δ of the new iterations gets a gradient at once: their priors can be turned on
+    deep(shots, psi, clip=False).abs().mean().backward()
+    assert deep.prox[3].delta.grad.abs() > 0
 
 
 def test_consistency_steps_make_the_output_explain_the_shots():
