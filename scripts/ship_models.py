@@ -35,8 +35,9 @@ SHIPS = [  # shipped name, run, N it is validated at, weights file of the run ("
     # N-specialist forks of the (bf16) noiseless N = 2, 3 mainline, each at its best validation. For
     # N = 1 its prior, trained 4× longer, transfers (+2 dB over cf-hqs-n1, whose own run had stalled
     # at 25.2 dB), but not to interpolated ψ
-    # The last leg of each -noiseless model is on real light fields alone (no dead leaves)
-    ("cf-hqs-n1-noiseless", "cf-hqs-n1-real-aw", 1, "best"),
+    # The last leg of each -noiseless model is on real light fields alone (no dead leaves); the N = 1 one
+    # is grown from K = 8 to 12 iterations (+0.09 dB on Begonia; K = 12 gave +0.003 at N = 3)
+    ("cf-hqs-n1-noiseless", "cf-hqs-n1-k12", 1, "best"),
     ("cf-hqs-n2-noiseless", "cf-hqs-n2-real", 2, "best"),
     ("cf-hqs-n3-noiseless", "cf-hqs-n3-real", 3, "best"),
     ("ss-hqs-n1", "ss-hqs-n1", 1, "model"),
@@ -90,9 +91,13 @@ RECIPES = {
     "cf-hqs-n1-real2": ("N = 1 only at lr 1e-3, 1e-4 from step 24162, on the real light fields alone with weight "
                         "averaging (fp32)"),
     "cf-hqs-n3-real2": "N = 3 only at lr 1e-4, on the real light fields alone with weight averaging (fp32)",
-    "cf-hqs-n1-k12": ("grown from K = 8 to K = 12 iterations (`lfcam train --init`, `recon.unrolled.copy_grown`: "
-                      "the 4 new priors start as copies of the last with δ = 0) and trained at N = 1, lr 1e-4, with "
-                      "weight averaging 0.995, on the real light fields alone with angular windows (fp32)"),
+    **{f"cf-hqs-n1-k{k}": (f"grown from K = 8 to K = {k} iterations (`lfcam train --init`, `recon.unrolled.copy_grown`: "
+                           f"the {k - 8} new priors start as copies of the last with δ = 0) and trained at N = 1, lr 1e-4, "
+                           "with weight averaging 0.995, on the real light fields alone with angular windows (fp32)")
+       for k in (12, 16)},
+    "cf-hqs-n3-k12": ("grown from K = 8 to K = 12 iterations (`lfcam train --init`, `recon.unrolled.copy_grown`: "
+                      "the 4 new priors start as copies of the last with δ = 0) and trained at N = 3, lr 1e-4, with "
+                      "weight averaging 0.995, on the real light fields alone (fp32)"),
     "cf-hqs-n1-drop": "the same with pixel dropout 0.05 (`data.pixel_dropout`) and weight averaging 0.995",
     "cf-hqs-n3-f128-dc": ("the same with the output projected 5 times onto the shots and [0, 1] in training "
                           "(`model.consistency_steps`)"),
@@ -150,6 +155,13 @@ def data_text(card: dict, run: Path) -> str:
     return ", no dead leaves"
 
 
+def views_text(card: dict) -> str:
+    """The card's words for the views a run's patches come from (`data.angular_windows`)."""
+    if card.get("angular_windows"):
+        return "random 5×5 windows of each grid less its outer ring"
+    return "central 5×5 views"
+
+
 def inference_text(settings: dict) -> str:
     """The card's words for a model's inference settings (INFERENCE)."""
     parts = []
@@ -173,8 +185,8 @@ WARNINGS = {
     for name in ("cf-hqs-n2-noiseless", "cf-hqs-n3-noiseless")
 }
 WARNINGS["cf-hqs-n1-noiseless"] = _NOISELESS_ONLY.format(
-    "with interpolated-model ψ it collapses even without noise (13.3 dB against 28.1 for cf-hqs-n1 on a "
-    "128×128 Begonia crop, docs/results/robustness_n1_2026-12-17_session10.txt)")
+    "with interpolated-model ψ it collapses even without noise (13.4 dB against 28.1 for cf-hqs-n1 on a "
+    "128×128 Begonia crop, docs/results/robustness_n1_2026-12-17_session11.txt)")
 
 
 def main():
@@ -241,7 +253,7 @@ def main():
 | parameters | {params:,} |
 | inference cost | {gflop:.0f} GFLOP per 376×541 light field (convolutions) |
 | trained for | N = {card.get('n_shots')} shot(s), `{card.get('ccm')}` ψ, CFA {card.get('cfa')}, noise {card.get('noise')} |
-| data | {', '.join(card.get('train', []))} (5 real light fields, central 5×5 views){data_text(card, src)} |
+| data | {', '.join(card.get('train', []))} (5 real light fields, {views_text(card)}){data_text(card, src)} |
 | steps | {card.get('steps')} (batch {data['batch']}, {data['patch']}×{data['patch']} patches){'; ' + lineage(run) if lineage(run) else ''} |
 | wall time | {card.get('hours'):.2f} h of training |
 | hardware | one CPU thread ({platform.processor() or platform.machine()}), sharing a 2-core machine{bf16_note} |

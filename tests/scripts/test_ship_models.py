@@ -61,3 +61,10 @@ def test_a_card_says_when_a_run_had_no_dead_leaves_and_what_its_parent_had(tmp_p
     assert "last legs (from real on)" in text and "from mix" in text and text.endswith("share 0.25")
     _run(tmp_path, "scratch")        # no parent to ask
     assert data_text({"synthetic_share": 0}, tmp_path / "scratch") == ", no dead leaves"
+
+
+def test_the_card_names_the_views_the_patches_came_from():
+    from ship_models import views_text
+    assert views_text({"angular_windows": False}) == "central 5×5 views"
+    assert views_text({}) == "central 5×5 views"          # cards from before the option
+    assert "windows" in views_text({"angular_windows": True})
