@@ -36,7 +36,7 @@ SHIPS = [  # shipped name, run, N it is validated at, weights file of the run ("
     # N = 1 its prior, trained 4× longer, transfers (+2 dB over cf-hqs-n1, whose own run had stalled
     # at 25.2 dB), but not to interpolated ψ
     # The last leg of each -noiseless model is on real light fields alone (no dead leaves); the N = 1 one
-    # is grown from K = 8 to 12 iterations (+0.09 dB on Begonia; K = 12 gave +0.003 at N = 3)
+    # is grown from K = 8 to 12 iterations (+0.09 dB on Begonia; at N = 3, +0.017 after 500 steps so far)
     ("cf-hqs-n1-noiseless", "cf-hqs-n1-k12", 1, "best"),
     ("cf-hqs-n2-noiseless", "cf-hqs-n2-real", 2, "best"),
     ("cf-hqs-n3-noiseless", "cf-hqs-n3-real", 3, "best"),
