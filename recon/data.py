@@ -47,7 +47,8 @@ class DataConfig:
     shear_max: float = 0.0
     # leave each pixel of a training shot out with this probability (its shot value and ψ set to
     # 0, as for a dead pixel); the target keeps it, so the network learns to fill such pixels in,
-    # which zero-shot self-supervision (recon.adapt) needs: it holds pixels of the user's shot out
+    # which zero-shot self-supervision by held-out pixels needs (tried in session 11 and dropped:
+    # docs/training.md)
     pixel_dropout: float = 0.0
 
 

@@ -421,7 +421,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, init: s
     if init:
         from recon.models import load_model, model_card, resolve
         try:
-            copy_grown(load_model(init), model)   # the same size: a plain copy
+            copy_grown(load_model(init), model)   # the same size: a plain copy; smaller: grown
         except ValueError as e:
             raise ConfigError(f"--init {init}: {e}") from None
         if rank == 0:

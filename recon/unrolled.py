@@ -172,6 +172,23 @@ class UnrolledHQS(nn.Module):
 WIDENABLE_PRIORS = ("conv2d", "multiscale")
 
 
+def _copy_widened_convs(source: nn.Module, target: nn.Module) -> None:
+    """Copy every convolution of ``source`` into the old-channel block of its namesake in
+    ``target``, zeroing the weights by which an old channel would read a new one."""
+    src = dict(source.named_modules())
+    for name, m in target.named_modules():
+        if isinstance(m, (nn.Conv2d, nn.ConvTranspose2d)):
+            w_s, w_t = src[name].weight, m.weight
+            # Conv2d weights are [out, in, kh, kw]; ConvTranspose2d weights are [in, out, kh, kw]
+            o, i = (0, 1) if isinstance(m, nn.Conv2d) else (1, 0)
+            O, I = w_s.shape[o], w_s.shape[i]
+            old_out = w_t.narrow(o, 0, O)
+            old_out.zero_()
+            old_out.narrow(i, 0, I).copy_(w_s)
+            if m.bias is not None:
+                m.bias[:O].copy_(src[name].bias)
+
+
 @torch.no_grad()
 def copy_grown(source: UnrolledHQS, target: UnrolledHQS) -> None:
     """Load a smaller trained model into ``target``, wider (more features F) and/or deeper (more
@@ -206,18 +223,7 @@ def copy_grown(source: UnrolledHQS, target: UnrolledHQS) -> None:
     K = s.iterations
     for k, p_t in enumerate(target.prox):
         p_s = source.prox[min(k, K - 1)]
-        src = dict(p_s.named_modules())
-        for name, m in p_t.named_modules():
-            if isinstance(m, (nn.Conv2d, nn.ConvTranspose2d)):
-                w_s, w_t = src[name].weight, m.weight
-                # Conv2d weights are [out, in, kh, kw]; ConvTranspose2d weights are [in, out, kh, kw]
-                o, i = (0, 1) if isinstance(m, nn.Conv2d) else (1, 0)
-                O, I = w_s.shape[o], w_s.shape[i]
-                old_out = w_t.narrow(o, 0, O)
-                old_out.zero_()
-                old_out.narrow(i, 0, I).copy_(w_s)
-                if m.bias is not None:
-                    m.bias[:O].copy_(src[name].bias)
+        _copy_widened_convs(p_s, p_t)
         p_t.delta.copy_(p_s.delta if k < K else torch.zeros_like(p_s.delta))
     target.mu[:K].copy_(source.mu)
     target.mu[K:] = MU_MAX

@@ -91,13 +91,11 @@ RECIPES = {
     "cf-hqs-n1-real2": ("N = 1 only at lr 1e-3, 1e-4 from step 24162, on the real light fields alone with weight "
                         "averaging (fp32)"),
     "cf-hqs-n3-real2": "N = 3 only at lr 1e-4, on the real light fields alone with weight averaging (fp32)",
-    **{f"cf-hqs-n1-k{k}": (f"grown from K = 8 to K = {k} iterations (`lfcam train --init`, `recon.unrolled.copy_grown`: "
-                           f"the {k - 8} new priors start as copies of the last with δ = 0) and trained at N = 1, lr 1e-4, "
-                           "with weight averaging 0.995, on the real light fields alone with angular windows (fp32)")
-       for k in (12, 16)},
-    "cf-hqs-n3-k12": ("grown from K = 8 to K = 12 iterations (`lfcam train --init`, `recon.unrolled.copy_grown`: "
-                      "the 4 new priors start as copies of the last with δ = 0) and trained at N = 3, lr 1e-4, with "
-                      "weight averaging 0.995, on the real light fields alone (fp32)"),
+    **{f"cf-hqs-n{n}-k{k}": (f"grown from K = 8 to K = {k} iterations (`lfcam train --init`, `recon.unrolled.copy_grown`: "
+                             f"the {k - 8} new priors start as copies of the last with δ = 0) and trained at N = {n}, "
+                             "lr 1e-4, with weight averaging 0.995, on the real light fields alone"
+                             f"{' with angular windows' if n == 1 else ''} (fp32)")
+       for n, k in ((1, 12), (1, 16), (3, 12))},
     "cf-hqs-n1-drop": "the same with pixel dropout 0.05 (`data.pixel_dropout`) and weight averaging 0.995",
     "cf-hqs-n3-f128-dc": ("the same with the output projected 5 times onto the shots and [0, 1] in training "
                           "(`model.consistency_steps`)"),
