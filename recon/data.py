@@ -50,6 +50,10 @@ class DataConfig:
     # which zero-shot self-supervision by held-out pixels needs (tried in session 11 and dropped:
     # docs/training.md)
     pixel_dropout: float = 0.0
+    # rescale real patches by a factor drawn log-uniformly from this range: a window of p/s pixels
+    # is resampled to p (area-averaged when shrunk, bicubic when enlarged), the same in every view,
+    # so the scene's detail and its disparities (in pixels) both scale by s; (1, 1) leaves them as captured
+    zoom_range: tuple[float, float] = (1.0, 1.0)
 
 
 def load_training_grid(path: Path, views: tuple[int, int], angular_windows: bool) -> np.ndarray:
@@ -103,6 +107,36 @@ def shear(lf: np.ndarray, d: float, margin: int) -> np.ndarray:
                                    borderMode=cv2.BORDER_REFLECT)
             out[u, v] = np.clip(moved[r:r + p_h, r:r + p_w], 0, 1)
     return out
+
+
+def zoom_window(patch: int, zoom_range: tuple[float, float], rng: np.random.Generator) -> int:
+    """Side of the source window that a zoom drawn log-uniformly from ``zoom_range`` maps onto
+    ``patch`` pixels: ``round(patch / s)`` (1 draw from ``rng`` unless the range is (1, 1))."""
+    lo, hi = zoom_range
+    if not 0 < lo <= hi:
+        raise ValueError(f"data.zoom_range must be 0 < low <= high, not {zoom_range!r}")
+    if lo == hi == 1.0:
+        return patch
+    s = float(np.exp(rng.uniform(np.log(lo), np.log(hi))))
+    return max(2, int(round(patch / s)))
+
+
+def zoom(lf: np.ndarray, patch: int) -> np.ndarray:
+    """Resample every view of ``lf [U, V, q, q, 3]`` to ``[U, V, patch, patch, 3]``.
+
+    Shrinking (q > patch) averages areas so that it does not alias; enlarging is bicubic, clipped
+    to [0, 1]. The same map in every view, so a disparity of d px becomes d·patch/q px.
+    """
+    q = lf.shape[2]
+    if q == patch and lf.shape[3] == patch:
+        return lf
+    interp = cv2.INTER_AREA if q > patch else cv2.INTER_CUBIC
+    U, V = lf.shape[:2]
+    out = np.empty((U, V, patch, patch, lf.shape[4]), np.float32)
+    for u in range(U):
+        for v in range(V):
+            out[u, v] = cv2.resize(np.ascontiguousarray(lf[u, v], np.float32), (patch, patch), interpolation=interp)
+    return np.clip(out, 0, 1)
 
 
 def find_light_fields(paths: list[str]) -> list[Path]:
@@ -167,14 +201,16 @@ class PatchSampler:
             if (R, C) != (U, V):
                 r, c = self.rng.integers(R - U + 1), self.rng.integers(C - V + 1)
                 src = src[r:r + U, c:c + V]
+            q = min(zoom_window(p, self.cfg.zoom_range, self.rng), H, W)   # the source window's side
             m = shear_margin(self.cfg.shear_max, (U, V))
-            y = m + self.rng.integers(H - p - 2 * m + 1)
-            x = m + self.rng.integers(W - p - 2 * m + 1)
+            y = m + self.rng.integers(H - q - 2 * m + 1)
+            x = m + self.rng.integers(W - q - 2 * m + 1)
             if m:
                 d = float(self.rng.uniform(-self.cfg.shear_max, self.cfg.shear_max))
-                lf = shear(src[:, :, y - m:y + p + m, x - m:x + p + m], d, m)
+                lf = shear(src[:, :, y - m:y + q + m, x - m:x + q + m], d, m)
             else:
-                lf = src[:, :, y:y + p, x:x + p]
+                lf = src[:, :, y:y + q, x:x + q]
+            lf = zoom(lf, p)
         return augment(lf, self.rng, self.cfg.gamma_range)
 
     def state(self) -> dict:

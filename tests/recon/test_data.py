@@ -143,3 +143,62 @@ def test_pixel_dropout_leaves_pixels_out_of_shots_and_psi_but_not_the_target():
                        full["psi"][~out[:, :, None].expand_as(full["psi"])])
     torch.testing.assert_close(SensingOperator(drop["psi"]).A(drop["lf"]), drop["shots"])
     assert not (full["psi"].abs().sum(dim=2) == 0).any()        # no dropout: nothing left out
+
+
+def test_zoom_window_is_log_uniform_and_draws_nothing_at_unit_zoom():
+    from recon.data import zoom_window
+
+    rng = np.random.default_rng(0)
+    before = rng.bit_generator.state
+    assert zoom_window(48, (1.0, 1.0), rng) == 48
+    assert rng.bit_generator.state == before      # old runs resume onto the same random stream
+    sides = np.array([zoom_window(48, (0.5, 2.0), rng) for _ in range(2000)])
+    assert sides.min() >= 24 and sides.max() <= 96
+    # log-uniform in s: as many enlarged windows (side < 48) as shrunk ones (side > 48)
+    assert abs((sides < 48).mean() - (sides > 48).mean()) < 0.06
+    with pytest.raises(ValueError, match="zoom_range"):
+        zoom_window(48, (2.0, 1.0), rng)
+
+
+def test_zoom_scales_detail_and_disparity_together():
+    """Views of a smooth image shifted by d px per view step, shrunk 2×: view (u, v) must be the
+    2×2-averaged image shifted by d/2 per view step."""
+    from recon.data import zoom
+
+    d, q = 1.0, 64
+    yy, xx = np.mgrid[0:q, 0:q].astype(np.float64)
+
+    def f(y, x):
+        return 0.5 + 0.2 * np.sin(x / 5.0) * np.cos(y / 7.0)
+
+    lf = np.zeros((5, 5, q, q, 3), np.float32)
+    for u in range(5):
+        for v in range(5):
+            lf[u, v] = f(yy + d * (u - 2), xx + d * (v - 2))[..., None]
+    out = zoom(lf, q // 2)
+    assert out.shape == (5, 5, 32, 32, 3)
+    Y, X = np.mgrid[0:32, 0:32].astype(np.float64)
+    for u in range(5):
+        for v in range(5):
+            want = f(2 * Y + 0.5 + d * (u - 2), 2 * X + 0.5 + d * (v - 2))
+            assert np.abs(out[u, v, ..., 1] - want).max() < 2e-3, (u, v)
+    # and the disparity per view step in the output's pixels is d / 2: view (2, 3) is view (2, 2)
+    # moved by half a pixel, which the un-shifted reference misses by far more
+    half = f(2 * Y + 0.5, 2 * X + 0.5 + d)
+    assert np.abs(out[2, 3, ..., 0] - half).max() < 2e-3
+    assert np.abs(out[2, 2, ..., 0] - half).max() > 2e-2
+    big = zoom(lf[:, :, :16, :16], 32)                      # enlarging stays in [0, 1]
+    assert big.shape == (5, 5, 32, 32, 3) and 0 <= big.min() and big.max() <= 1
+
+
+def test_sampler_zooms_real_patches_only_when_asked(tmp_path):
+    lf, path = _textured_grid(tmp_path)
+    base = dict(train=[str(path)], synthetic_share=0.0, patch=16, gamma_range=(1.0, 1.0))
+    plain = PatchSampler(DataConfig(**base), seed=5)
+    zoomed = PatchSampler(DataConfig(**base, zoom_range=(0.5, 0.5)), seed=5)
+    a, b = plain.patch(), zoomed.patch()
+    assert a.shape == b.shape == (5, 5, 16, 16, 3)
+    # shrunk 2× the patch holds coarser detail: its mean gradient is about twice the plain one's
+    grad = lambda p: float(np.abs(np.diff(p[2, 2, ..., 0], axis=1)).mean())
+    ratios = [grad(zoomed.patch()) / grad(plain.patch()) for _ in range(20)]
+    assert 1.5 < np.median(ratios) < 2.5

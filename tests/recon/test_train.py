@@ -202,6 +202,13 @@ def test_ccm_and_noise_lists_are_validated(tmp_path):
         load_config(None, ['data.noise=["none", "loud"]'])
 
 
+def test_zoom_range_is_validated_and_read_as_a_pair():
+    assert load_config(None, ["data.zoom_range=[0.75, 1.33]"]).data.zoom_range == (0.75, 1.33)
+    for bad in ("[1.33, 0.75]", "[0, 1]", "[1, 5]", "[1]"):
+        with pytest.raises(ConfigError, match="zoom_range"):
+            load_config(None, [f"data.zoom_range={bad}"])
+
+
 def test_checkpoint_keeps_the_optimiser_state_in_one_named_file_beside_it(tmp_path, capsys, tiny_cfg):
     from recon.train import load_checkpoint, save_checkpoint
     from recon.unrolled import ModelConfig, UnrolledHQS

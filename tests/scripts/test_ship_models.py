@@ -68,3 +68,6 @@ def test_the_card_names_the_views_the_patches_came_from():
     assert views_text({"angular_windows": False}) == "central 5×5 views"
     assert views_text({}) == "central 5×5 views"          # cards from before the option
     assert "windows" in views_text({"angular_windows": True})
+    assert "shear" not in views_text({"angular_windows": True, "shear_max": 0.0})
+    assert "U(−1, 1) px per view step" in views_text({"angular_windows": True, "shear_max": 1.0})
+    assert "log-U(0.75, 1.33)" in views_text({"zoom_range": [0.75, 1.33]})
