@@ -45,6 +45,8 @@ class DataConfig:
     # refocus real patches: add a disparity drawn from U(-shear_max, shear_max) px per view step
     # (a shear of the light field, as if the main lens focused elsewhere); 0 leaves them as captured
     shear_max: float = 0.0
+    # share of real patches that are refocused when shear_max > 0; the rest keep d = 0, as captured
+    shear_prob: float = 1.0
     # leave each pixel of a training shot out with this probability (its shot value and ψ set to
     # 0, as for a dead pixel); the target keeps it, so the network learns to fill such pixels in,
     # which zero-shot self-supervision by held-out pixels needs (tried in session 11 and dropped:
@@ -201,12 +203,14 @@ class PatchSampler:
             if (R, C) != (U, V):
                 r, c = self.rng.integers(R - U + 1), self.rng.integers(C - V + 1)
                 src = src[r:r + U, c:c + V]
-            q = min(zoom_window(p, self.cfg.zoom_range, self.rng), H, W)   # the source window's side
             m = shear_margin(self.cfg.shear_max, (U, V))
+            q = min(zoom_window(p, self.cfg.zoom_range, self.rng), H - 2 * m, W - 2 * m)   # the source window's side
             y = m + self.rng.integers(H - q - 2 * m + 1)
             x = m + self.rng.integers(W - q - 2 * m + 1)
             if m:
                 d = float(self.rng.uniform(-self.cfg.shear_max, self.cfg.shear_max))
+                if self.cfg.shear_prob < 1 and self.rng.random() >= self.cfg.shear_prob:
+                    d = 0.0   # drawn only below 1, so runs from before the option resume onto the same stream
                 lf = shear(src[:, :, y - m:y + q + m, x - m:x + q + m], d, m)
             else:
                 lf = src[:, :, y:y + q, x:x + q]

@@ -168,6 +168,7 @@ def validate(cfg: TrainConfig) -> None:
          f"data.synthetic_textures must be 'none' or 'natural', not {d.synthetic_textures!r}"),
         (d.patch >= 8 and d.batch >= 1, "data.patch must be >= 8 and data.batch >= 1"),
         (0.0 <= d.shear_max <= 4.0, "data.shear_max must be in [0, 4] pixels per view step"),
+        (0.0 <= d.shear_prob <= 1.0, "data.shear_prob must be in [0, 1]"),
         (len(d.zoom_range) == 2 and 0.0 < d.zoom_range[0] <= d.zoom_range[1] <= 4.0,
          f"data.zoom_range must be [low, high] with 0 < low <= high <= 4, not {list(d.zoom_range)}"),
         (cfg.run.steps >= 1, "run.steps must be >= 1"),
@@ -600,6 +601,7 @@ def _card(cfg: TrainConfig, state: dict) -> dict:
             "angular_windows": d.angular_windows, "shear_max": d.shear_max, "n_shots": d.n_shots,
             **({"pixel_dropout": d.pixel_dropout} if d.pixel_dropout else {}),
             **({"zoom_range": list(d.zoom_range)} if tuple(d.zoom_range) != (1.0, 1.0) else {}),
+            **({"shear_prob": d.shear_prob} if d.shear_prob < 1 else {}),
             "ccm": d.ccm, "cfa": d.cfa, "noise": d.noise, **({"ema": cfg.optim.ema} if cfg.optim.ema else {})}
 
 

@@ -35,11 +35,12 @@ SHIPS = [  # shipped name, run, N it is validated at, weights file of the run ("
     # N-specialist forks of the (bf16) noiseless N = 2, 3 mainline, each at its best validation. For
     # N = 1 its prior, trained 4× longer, transfers (+2 dB over cf-hqs-n1, whose own run had stalled
     # at 25.2 dB), but not to interpolated ψ
-    # The last leg of each -noiseless model is on real light fields alone (no dead leaves); the N = 1 one
-    # is grown from K = 8 to 12 iterations (+0.09 dB on Begonia; at N = 3, +0.017 after 500 steps so far)
-    ("cf-hqs-n1-noiseless", "cf-hqs-n1-k12", 1, "best"),
+    # The last leg of each -noiseless model is on real light fields alone (no dead leaves); the N = 1 and
+    # N = 3 ones are grown from K = 8 to 12 iterations and then trained on refocused patches
+    # (`data.shear_max` 1: +0.5 dB plain on Begonia at N = 1, +0.09 at N = 3)
+    ("cf-hqs-n1-noiseless", "cf-hqs-n1-shear1-lr3", 1, "best"),
     ("cf-hqs-n2-noiseless", "cf-hqs-n2-real", 2, "best"),
-    ("cf-hqs-n3-noiseless", "cf-hqs-n3-real", 3, "best"),
+    ("cf-hqs-n3-noiseless", "cf-hqs-n3-shear1", 3, "best"),
     ("ss-hqs-n1", "ss-hqs-n1", 1, "model"),
 ]
 # inference settings a model ships with (ModelConfig fields without parameters):
@@ -97,6 +98,15 @@ RECIPES = {
                              f"{' with angular windows' if n == 1 else ''} (fp32)")
        for n, k in ((1, 12), (1, 16), (3, 12))},
     "cf-hqs-n1-drop": "the same with pixel dropout 0.05 (`data.pixel_dropout`) and weight averaging 0.995",
+    "cf-hqs-n1-shear": ("the same with each real patch refocused by a shear d ~ U(−0.5, 0.5) px per view step "
+                        "(`data.shear_max`)"),
+    "cf-hqs-n1-shear1": "the same with the shear widened to d ~ U(−1, 1) px per view step",
+    "cf-hqs-n1-shear15": "the same with the shear widened to d ~ U(−1.5, 1.5) px per view step",
+    "cf-hqs-n1-shear1-lr3": "the same at lr 3e-4",
+    "cf-hqs-n1-shear-p50": "the same with half the patches left unsheared (`data.shear_prob` 0.5)",
+    "cf-hqs-n3-shear1": ("the same with each real patch refocused by a shear d ~ U(−1, 1) px per view step "
+                         "(`data.shear_max`)"),
+    "cf-hqs-n1-zoom": "the same with each real patch rescaled by s ~ log-U(0.75, 1.33) (`data.zoom_range`)",
     "cf-hqs-n3-f128-dc": ("the same with the output projected 5 times onto the shots and [0, 1] in training "
                           "(`model.consistency_steps`)"),
 }
@@ -154,10 +164,17 @@ def data_text(card: dict, run: Path) -> str:
 
 
 def views_text(card: dict) -> str:
-    """The card's words for the views a run's patches come from (`data.angular_windows`)."""
-    if card.get("angular_windows"):
-        return "random 5×5 windows of each grid less its outer ring"
-    return "central 5×5 views"
+    """The card's words for the views a run's patches come from (`data.angular_windows`) and how
+    they are refocused (`data.shear_max`) or rescaled (`data.zoom_range`)."""
+    text = "random 5×5 windows of each grid less its outer ring" if card.get("angular_windows") else "central 5×5 views"
+    if card.get("shear_max"):
+        share = card.get("shear_prob", 1.0)
+        text += (f", {'each patch' if share >= 1 else f'{share:.0%} of the patches'} refocused by a shear of "
+                 f"U(−{card['shear_max']:g}, {card['shear_max']:g}) px per view step")
+    if card.get("zoom_range"):
+        lo, hi = card["zoom_range"]
+        text += f", rescaled by log-U({lo:g}, {hi:g})"
+    return text
 
 
 def inference_text(settings: dict) -> str:
@@ -180,11 +197,14 @@ WARNINGS = {
     name: _NOISELESS_ONLY.format(
         "with interpolated-model ψ and sensor noise it collapses (12.2 dB against 28.6 for cf-hqs-n3 on a "
         "128×128 Begonia crop at N = 3, docs/results/robustness_n3_2026-12-17_session9.txt)")
-    for name in ("cf-hqs-n2-noiseless", "cf-hqs-n3-noiseless")
+    for name in ("cf-hqs-n2-noiseless",)
 }
+WARNINGS["cf-hqs-n3-noiseless"] = _NOISELESS_ONLY.format(
+    "with interpolated-model ψ and sensor noise it collapses (11.9 dB against 28.6 for cf-hqs-n3 on a "
+    "128×128 Begonia crop at N = 3, docs/results/robustness_n3_2026-12-17_session12.txt)")
 WARNINGS["cf-hqs-n1-noiseless"] = _NOISELESS_ONLY.format(
-    "with interpolated-model ψ it collapses even without noise (13.4 dB against 28.1 for cf-hqs-n1 on a "
-    "128×128 Begonia crop, docs/results/robustness_n1_2026-12-17_session11.txt)")
+    "with interpolated-model ψ it collapses even without noise (13.6 dB against 28.1 for cf-hqs-n1 on a "
+    "128×128 Begonia crop, docs/results/robustness_n1_2026-12-17_session12.txt)")
 
 
 def main():

@@ -125,6 +125,19 @@ def test_sampler_shears_real_patches_only_when_asked(tmp_path):
     assert view_spread(DataConfig(**base, shear_max=1.0)) > 0.05      # refocused: views now differ
 
 
+def test_shear_prob_leaves_a_share_of_real_patches_as_captured(tmp_path):
+    lf, path = _textured_grid(tmp_path)
+    base = dict(train=[str(path)], synthetic_share=0.0, patch=16, gamma_range=(1.0, 1.0), shear_max=1.0)
+
+    def sheared_share(cfg, n=200):
+        s = PatchSampler(cfg, seed=4)
+        return np.mean([float(np.abs(p[0, 0] - p[2, 2]).max()) > 1e-6 for p in (s.patch() for _ in range(n))])
+
+    assert sheared_share(DataConfig(**base, shear_prob=0.0)) == 0.0
+    assert 0.4 < sheared_share(DataConfig(**base, shear_prob=0.5)) < 0.6
+    assert sheared_share(DataConfig(**base)) > 0.95     # the default refocuses every patch (|d| > 0 almost surely)
+
+
 def test_pixel_dropout_leaves_pixels_out_of_shots_and_psi_but_not_the_target():
     import torch
 

@@ -70,4 +70,5 @@ def test_the_card_names_the_views_the_patches_came_from():
     assert "windows" in views_text({"angular_windows": True})
     assert "shear" not in views_text({"angular_windows": True, "shear_max": 0.0})
     assert "U(−1, 1) px per view step" in views_text({"angular_windows": True, "shear_max": 1.0})
+    assert "50% of the patches refocused" in views_text({"shear_max": 1.0, "shear_prob": 0.5})
     assert "log-U(0.75, 1.33)" in views_text({"zoom_range": [0.75, 1.33]})
