@@ -10,7 +10,7 @@
 # lfcam runs from the source tree (PYTHONPATH), nothing is installed.
 set -euo pipefail
 MINUTES=${MINUTES:-8}
-RUNS=${RUNS:-"cf-hqs-n1-shear1-lr3 cf-hqs-n3-shear1"}   # up to 3 files a run (checkpoint, optimiser, log): at most 8 come back
+RUNS=${RUNS:-"cf-hqs-n1-shear-p50 cf-hqs-n3-shear1"}   # up to 3 files a run (checkpoint, optimiser, log): at most 8 come back
 OUT=${OUT:-/tmp/gpu_out}
 export PYTHONPATH=$PWD
 command -v nvidia-smi >/dev/null && nvidia-smi -L

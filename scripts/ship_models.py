@@ -38,7 +38,7 @@ SHIPS = [  # shipped name, run, N it is validated at, weights file of the run ("
     # The last leg of each -noiseless model is on real light fields alone (no dead leaves); the N = 1 and
     # N = 3 ones are grown from K = 8 to 12 iterations and then trained on refocused patches
     # (`data.shear_max` 1: +0.5 dB plain on Begonia at N = 1, +0.09 at N = 3)
-    ("cf-hqs-n1-noiseless", "cf-hqs-n1-shear1-lr3", 1, "best"),
+    ("cf-hqs-n1-noiseless", "cf-hqs-n1-shear-p50", 1, "best"),
     ("cf-hqs-n2-noiseless", "cf-hqs-n2-real", 2, "best"),
     ("cf-hqs-n3-noiseless", "cf-hqs-n3-shear1", 3, "best"),
     ("ss-hqs-n1", "ss-hqs-n1", 1, "model"),
