@@ -59,6 +59,9 @@ INFERENCE_KEYS = ("self_ensemble", "consistency_steps")
 
 
 # what each run trained on / with, as it reads in a lineage
+# the refocus legs (`data.shear_max`), first and widened, by their shear bound in px per view step
+_REFOCUS = "the same with each real patch refocused by a shear d ~ U(−{0:g}, {0:g}) px per view step (`data.shear_max`)"
+_WIDER_REFOCUS = "the same with the shear widened to d ~ U(−{0:g}, {0:g}) px per view step"
 RECIPES = {
     "cf-hqs-n23": "cf-hqs-n23 (noiseless, independent ψ, lr 1e-3)",
     "cf-hqs-n23-robust": "cf-hqs-n23-robust's CCM / noise mix",
@@ -98,14 +101,12 @@ RECIPES = {
                              f"{' with angular windows' if n == 1 else ''} (fp32)")
        for n, k in ((1, 12), (1, 16), (3, 12))},
     "cf-hqs-n1-drop": "the same with pixel dropout 0.05 (`data.pixel_dropout`) and weight averaging 0.995",
-    "cf-hqs-n1-shear": ("the same with each real patch refocused by a shear d ~ U(−0.5, 0.5) px per view step "
-                        "(`data.shear_max`)"),
-    "cf-hqs-n1-shear1": "the same with the shear widened to d ~ U(−1, 1) px per view step",
-    "cf-hqs-n1-shear15": "the same with the shear widened to d ~ U(−1.5, 1.5) px per view step",
+    "cf-hqs-n1-shear": _REFOCUS.format(0.5),
+    "cf-hqs-n1-shear1": _WIDER_REFOCUS.format(1),
+    "cf-hqs-n1-shear15": _WIDER_REFOCUS.format(1.5),
     "cf-hqs-n1-shear1-lr3": "the same at lr 3e-4",
     "cf-hqs-n1-shear-p50": "the same with half the patches left unsheared (`data.shear_prob` 0.5)",
-    "cf-hqs-n3-shear1": ("the same with each real patch refocused by a shear d ~ U(−1, 1) px per view step "
-                         "(`data.shear_max`)"),
+    "cf-hqs-n3-shear1": _REFOCUS.format(1),
     "cf-hqs-n1-zoom": "the same with each real patch rescaled by s ~ log-U(0.75, 1.33) (`data.zoom_range`)",
     "cf-hqs-n3-f128-dc": ("the same with the output projected 5 times onto the shots and [0, 1] in training "
                           "(`model.consistency_steps`)"),
