@@ -28,7 +28,7 @@ def test_a_fork_reports_its_parent_and_its_own_best(tmp_path):
     lines = {ln.split(" | ")[0]: ln for ln in table(runs).splitlines() if ln.startswith("| `")}
     assert lines["| `cf-hqs-n23`"].split(" | ")[1:4] == ["–", "300", "30.50 dB @ 200, N = 3"]
     assert lines["| `cf-hqs-n3-anneal`"].split(" | ")[1:4] == ["cf-hqs-n23 @ 300", "500", "30.20 dB @ 500, N = 3"]
-    assert lines["| `cf-hqs-n1-k12`"].split(" | ")[1:4] == ["cf-hqs-n1-real-aw @ 28250 (grown)", "250",
+    assert lines["| `cf-hqs-n1-k12`"].split(" | ")[1:4] == ["cf-hqs-n1-real-aw @ 28250 (warm start)", "250",
                                                            "27.90 dB @ 250, N = 1"]
     assert FINDINGS["cf-hqs-n3-anneal"] in lines["| `cf-hqs-n3-anneal`"]
 
