@@ -47,10 +47,11 @@ def repeatability(cs, pd, tol_px: float = 0.1) -> dict:
     pitch = _um_to_px(cs.session)
     out = {"tolerance_px": tol_px, "per_shot": [], "flagged": False, "messages": []}
     from calibrate.register import register_mosaic
-    from optics.cfa import make
+    from optics.cfa import tile as cfa_tile
 
-    tile = make(cs.cfa, (2, 2)).numpy()
-    tile = None if (tile > 0).all() else tile
+    tile = cfa_tile(cs.cfa).numpy()
+    # sub-lattices for a one-hot CFA (Bayer); any other is registered directly
+    tile = tile if ((tile == 0) | (tile == 1)).all() and (tile.sum(-1) == 1).all() and (tile < 1).any() else None
     for n in range(cs.n_shots):
         recs = [r for k, rs in cs.groups.items() if k[0] == n for r in rs] + cs.flat_by_shot.get(n, [])
         ps = np.array([p for p in (stage_position(r) for r in recs) if p is not None])
@@ -202,7 +203,9 @@ def check_session(cal: Calibration, session: Session, cal_path: str = "calibrati
         if d_px is not None and d_px > 0.05:
             report["messages"].append(f"shot {n}: the stage came back {d_px:.3f} mask px away from the calibrated "
                                       f"position (repeatability)")
-    period = 1 if cal.cfa.lower() == "mono" else 2
+    from optics.cfa import period as cfa_period
+
+    period = cfa_period(cal.cfa)         # 1 mono, 2 Bayer, 4 a learned tile: the texture moves, the CFA does not
     good = ~cal.bad_pixels
     scale = np.array([float(r.exposure) * float(r.gain or 1.0) for r in recs]) / cal.exposure
     F = cal.psi.sum(axis=(1, 2, 5)) * scale[:, None, None]            # predicted flat per shot [N, H, W]

@@ -174,12 +174,15 @@ def _colour_index(cfa: str, shape: tuple[int, int]) -> np.ndarray:
 
 
 def sublattice_median(img: np.ndarray, cfa: np.ndarray, size: int = 5) -> np.ndarray:
-    """Median of each pixel's same-colour neighbours (the CFA's 2×2 sub-lattices, ``size``×``size`` there)."""
+    """Median of each pixel's same-filter neighbours (the CFA's k×k sub-lattices: 2×2 Bayer, 4×4 a learned
+    tile; ``size``×``size`` there)."""
     from scipy.ndimage import median_filter
+
+    from optics.cfa import period_of
 
     out = np.empty_like(img)
     H, W = img.shape
-    period = 2 if not (cfa == 1).all() else 1
+    period = period_of(cfa)
     for py in range(period):
         for px in range(period):
             out[py::period, px::period] = median_filter(img[py::period, px::period], size=size, mode="reflect")

@@ -156,10 +156,10 @@ class CalibrationSession:
         return min(len(v) for v in self.groups.values())
 
     def cfa_colours(self) -> list[int]:
-        from optics.cfa import make
+        from optics.cfa import tile as cfa_tile
 
         try:
-            tile = make(self.cfa, (2, 2)).numpy()
+            tile = cfa_tile(self.cfa).numpy()
         except ValueError as e:
             raise SessionError(f"{self.root}/session.json: {e}") from None
         return [c for c in range(3) if tile[..., c].any()]

@@ -726,6 +726,27 @@ def initial_geometry(psi: np.ndarray, good: np.ndarray, cfa_tile: np.ndarray | N
     return geom, info
 
 
+def registration_input(psi: np.ndarray, cfa: np.ndarray, good: np.ndarray) -> tuple[np.ndarray | None, np.ndarray]:
+    """What :func:`register_views` registers: ``(tile, psi)``.
+
+    A one-hot CFA (Bayer) is registered per sub-lattice (``tile`` its 2×2 tile, ψ as is), a uniform one
+    (mono) directly. Any other CFA ``[H, W, 3]`` (a learned periodic tile of transmittances) puts a
+    fixed pattern on the sensor that, with the sensor's PRNU and defects, holds phase correlation at
+    zero shift (measured: every view shift ≈ 0 on an interpolated bench). The pattern stays put while
+    the mask texture moves from view to view and shot to shot, so each pixel's Σ_λ ψ is divided by its
+    geometric mean over every shot and view (``tile`` None, the result in the first colour)."""
+    onehot = bool(((cfa == 0) | (cfa == 1)).all() and (cfa.sum(-1) == 1).all())
+    if onehot:
+        return cfa[:2, :2], psi
+    if (cfa == cfa.flat[0]).all():
+        return None, psi
+    T = psi.sum(-1, dtype=np.float64)                                    # [N, U, V, H, W]
+    eps = 1e-3 * float(np.median(T[..., good])) if good.any() else 1e-12
+    fixed = np.exp(np.log(np.maximum(T, eps)).mean((0, 1, 2)))           # [H, W]
+    out = np.where(good, T / fixed, 0.0).astype(psi.dtype)
+    return None, np.stack([out, np.zeros_like(out), np.zeros_like(out)], -1)
+
+
 def crop_box(shape: tuple[int, int], size: tuple[int, int] = (96, 128)) -> tuple[slice, slice]:
     """The central region (even start, so the CFA phase is kept) where geometry and gains are fitted.
 
@@ -746,9 +767,9 @@ def fit(psi: np.ndarray, good: np.ndarray, cfa: np.ndarray, kinds=("pinhole", "i
     """Fit every kind in ``kinds`` (geometry by registration + LM, mask, response, optionally the LED
     gains); the best one by residual wins."""
     log = log or (lambda *a: None)
-    tile = cfa[:2, :2] if not (cfa > 0).all() else None
+    tile, psi_reg = registration_input(psi, cfa, good)
     if init is None and warm is None:
-        init, reg_info = initial_geometry(psi, good, tile)
+        init, reg_info = initial_geometry(psi_reg, good, tile)
         log(f"  registration: view shift {init.view_shift}, offsets {init.offsets}")
         if not np.isfinite(np.array([init.view_shift, *init.offsets], dtype=float)).all():
             U, V, H, W = psi.shape[1:5]

@@ -315,7 +315,7 @@ def calibrate(path: str | Path | Session, model: str = "auto", log: Log = print,
     """
     if model not in MODELS:
         raise CalibrationError(f"unknown model {model!r}; expected one of {', '.join(MODELS)}")
-    from optics.cfa import make
+    from optics.cfa import describe, make
 
     t0 = time.perf_counter()
     tm: dict[str, float] = {}
@@ -324,7 +324,7 @@ def calibrate(path: str | Path | Session, model: str = "auto", log: Log = print,
     H, W = cs.shape
     N, (U, V) = cs.n_shots, cs.views
     log(f"calibration session {cs.root}: N = {N} stage positions, {U}x{V} views, {H}x{W} sensor, "
-        f"{cs.repeats} repeat(s), CFA {cs.cfa}")
+        f"{cs.repeats} repeat(s), CFA {describe(cs.cfa)}")
     cfa = make(cs.cfa, (H, W)).numpy()
     warnings: list[str] = []
     with stage("dark_flat", tm, log):

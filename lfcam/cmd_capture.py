@@ -108,6 +108,14 @@ def configure(p: argparse.ArgumentParser) -> None:
     g.add_argument("--scene", default=None, help="scene light field (default dead-leaves:SEED:HxW)")
     g.add_argument("--size", type=sc.hw_size(), default="120x160", help="sensor HxW of the simulated camera")
     g.add_argument("--model", choices=("interpolated", "pinhole"), default="interpolated", help="mask model of the bench")
+    g.add_argument("--optics", metavar="MODEL", default=None,
+                   help="learned optics: the bench's CFA is MODEL's learned tile and its mask the instance of MODEL's "
+                        "mask distribution that lfcam export-optics MODEL --sensor HxW --views U --travel-px 16 "
+                        "--seed S writes (S = --optics-seed); the session's sensor records the CFA tile, its "
+                        "mask id the model's sha256 and S. MODEL: a model file or shipped name trained with "
+                        "learned optics. --camera sim only")
+    g.add_argument("--optics-seed", type=sc.seed(), default=0, metavar="S",
+                   help="seed of the learned mask instance (default 0, export-optics' default)")
     g.add_argument("--realtime", action="store_true", help="physical timings (moves, settle, exposures take their time)")
     g.add_argument("--fault-rate", default=None, metavar="KIND=RATE,...",
                    help="inject seeded faults into the simulated devices, each KIND with probability RATE per chance: "
@@ -124,8 +132,32 @@ def _sim_config(a, manifest: dict | None) -> dict:
         return manifest["devices"]["sim"]
     U, V = (int(x) for x in _size(a.views))
     H, W = _size(a.size)
-    return {"seed": a.seed, "shape": [H, W], "views": [U, V], "scene": a.scene, "model": a.model, "cfa": a.cfa,
-            "mask_pitch_um": a.mask_pitch_um, "mask_zero_um": list(_pair(a.mask_zero_um, "--mask-zero-um"))}
+    cfg = {"seed": a.seed, "shape": [H, W], "views": [U, V], "scene": a.scene, "model": a.model, "cfa": a.cfa,
+           "mask_pitch_um": a.mask_pitch_um, "mask_zero_um": list(_pair(a.mask_zero_um, "--mask-zero-um"))}
+    if a.optics:
+        from lfio.session import sha256_file
+        from recon.models import ModelError, resolve
+        try:
+            path = resolve(a.optics)
+        except ModelError as e:
+            raise UserError(str(e)) from None
+        cfg["optics"] = {"model": str(a.optics), "file": path.name, "sha256": sha256_file(path),
+                         "mask_seed": a.optics_seed}
+    return cfg
+
+
+def _load_optics(spec: dict):
+    """The learned optics a simulated session was captured with; refused if the model file changed since."""
+    from lfio.session import sha256_file
+    from recon.models import ModelError, load_optics, resolve
+    try:
+        path = resolve(spec["model"])
+        if sha256_file(path) != spec["sha256"]:
+            raise UserError(f"{spec['model']}: this model file is not the one the session was captured with "
+                            f"(sha256 {spec['sha256'][:12]}...)")
+        return load_optics(path)
+    except ModelError as e:
+        raise UserError(str(e)) from None
 
 
 def _check_plan_size(a, n_positions: int, views) -> tuple[int, int]:
@@ -203,6 +235,9 @@ def run(a: argparse.Namespace) -> int:
         raise UserError("--fault-rate is only available on the simulated bench (--camera sim*)")
     if a.truth and not sims[0]:
         raise UserError("--truth is only available on the simulated bench (--camera sim)")
+    if a.optics and a.camera != "sim":
+        raise UserError("--optics renders learned optics on the simulated bench with --camera sim (a learned CFA "
+                        "is not a Bayer pattern that the OpenCV or DNG raw paths can carry)")
     U, V = _size(a.views)
     stats = AcquireStats()
     rig = None
@@ -212,10 +247,14 @@ def run(a: argparse.Namespace) -> int:
             from sim_device.rig import SimRig
 
             cfg = _sim_config(a, manifest)
+            learned = {}
+            if cfg.get("optics"):
+                learned = {"optics": _load_optics(cfg["optics"]), "optics_seed": int(cfg["optics"]["mask_seed"]),
+                           "optics_source": {k: cfg["optics"][k] for k in ("model", "file", "sha256")}}
             try:
                 bench = Bench(scene=cfg.get("scene"), shape=tuple(cfg["shape"]), views=tuple(cfg["views"]),
                               cfa=cfg.get("cfa", "RGGB"), model=cfg.get("model", "interpolated"), seed=cfg["seed"],
-                              mask_pitch_um=cfg["mask_pitch_um"], mask_zero_um=tuple(cfg["mask_zero_um"]))
+                              mask_pitch_um=cfg["mask_pitch_um"], mask_zero_um=tuple(cfg["mask_zero_um"]), **learned)
             except ValueError as e:
                 raise UserError(f"simulated bench: {e}") from None
             if manifest is not None:
@@ -261,6 +300,13 @@ def run(a: argparse.Namespace) -> int:
         if manifest is not None:
             from capture.plans import StageMapping as SM
             mapping = SM.from_json(manifest.get("stage_to_mask", mapping.to_json()))
+        if rig is not None and rig.bench.optics_info is not None and manifest is None and a.plan == "calibration" \
+                and a.flat_exposure is None:
+            # the flat panel lights every colour at once: a learned CFA passes up to Σ_c t_c (Bayer: 1) of it
+            from capture.plans import CALIBRATION_EXPOSURE
+            brightest = float(rig.bench.cfa.sum(-1).max())
+            base = (CALIBRATION_EXPOSURE if a.exposure is None else a.exposure) * 2.0 / (views[0] * views[1])
+            a.flat_exposure = round(base / max(brightest, 1.0), 6)
         plan = _build_plan(a, mapping, views, manifest)
         if a.plan == "calibration" and manifest is None and a.light == "none":
             raise UserError("the calibration plan needs a light source (--light sim or hid)")

@@ -51,6 +51,9 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--views", type=sc.count(1, sc.MAX_VIEWS), default=5, help="U = V views (default 5)")
     p.add_argument("--shots", type=sc.count(1, sc.MAX_SHOTS), default=None, metavar="N",
                    help="shots the mask is sized for (its stage travel; default the most the model trained on)")
+    p.add_argument("--travel-px", type=sc.nonneg_float("mask pixels >= 0 and <= 4096", 4096.0), default=None, metavar="M",
+                   help="size the mask for a stage that travels ±M mask px around its centre instead of the "
+                        "shots' offsets (the simulated bench: 16)")
     p.add_argument("--pitch-um", type=_positive, default=10.0, help="mask pixel pitch in µm (default 10, the bench's)")
     p.add_argument("--seed", type=sc.seed(), default=0, help="seed of the mask sample (default 0)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing --out as a whole")
@@ -62,7 +65,6 @@ def run(a: argparse.Namespace) -> int:
 
     import cv2
     import numpy as np
-    import torch
 
     from lfio.atomic import check_output, output_dir
     from recon.models import load_optics, model_card
@@ -73,12 +75,17 @@ def run(a: argparse.Namespace) -> int:
     n_shots = a.shots or max(card.get("n_shots") or [1])
     views = (a.views, a.views)
     tile = optics.cfa.tile.detach().double().clamp(0, 1).numpy()
-    shape = optics.mask_shape(n_shots, views, a.sensor)
+    if a.travel_px is None:
+        geom = optics.geometry(n_shots)
+    else:
+        from optics.modulation import MaskGeometry
+        m = float(a.travel_px)
+        geom = MaskGeometry(view_shift=optics.view_shift, offsets=[(-m, -m), (m, m)])
+    shape = geom.mask_shape(views, a.sensor)
     if optics.ccm == "independent":
         print(f"note: {a.model} was trained with independent ψ, not a mask at a distance: the mask is "
               "sized for the paper's geometry, 8 mask px per view", file=sys.stderr)
-    with torch.no_grad():
-        mask = optics.draw_mask(shape, torch.Generator().manual_seed(a.seed)).double().clamp(0, 1).numpy()
+    mask = optics.mask_instance(shape, a.seed).double().numpy()      # 16-bit values already
     png = np.round(mask * 65535).astype(np.uint16)
     with output_dir(a.out, a.overwrite) as out:
         rows = ["row,col,R,G,B"] + [f"{i},{j},{tile[i, j, 0]:.6f},{tile[i, j, 1]:.6f},{tile[i, j, 2]:.6f}"
@@ -86,14 +93,15 @@ def run(a: argparse.Namespace) -> int:
         (out / "cfa.csv").write_text("\n".join(rows) + "\n")
         if not cv2.imwrite(str(out / "mask.png"), np.ascontiguousarray(png[..., ::-1])):   # OpenCV writes BGR
             raise OSError(f"{out / 'mask.png'}: could not be written")
-        geometry = optics.geometry(n_shots).to_json()
+        geometry = geom.to_json()
         side = {"file": "mask.png", "shape_px": list(shape), "pitch_um": a.pitch_um,
                 "size_mm": [shape[0] * a.pitch_um / 1000, shape[1] * a.pitch_um / 1000],
                 "seed": a.seed, "channels": ["R", "G", "B"], "encoding": "transmittance = value / 65535",
                 "mean_transmittance": [float(v) for v in mask.reshape(-1, 3).mean(0)],
                 "sized_for": {"sensor_px": list(a.sensor), "views": list(views), "n_shots": n_shots,
                               "ccm": optics.ccm, "view_shift_px": geometry["view_shift"],
-                              "stage_offsets_px": geometry["offsets"]},
+                              **({"stage_offsets_px": geometry["offsets"]} if a.travel_px is None else
+                                 {"stage_travel_px": a.travel_px})},
                 "cfa": {"file": "cfa.csv", "period": int(tile.shape[0]),
                         "note": "one filter per sensor pixel, the tile repeated over the sensor"},
                 "model": str(a.model)}

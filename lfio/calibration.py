@@ -247,7 +247,13 @@ def check_matches(cal: Calibration, n_shots: int, shape: tuple[int, int], cfa: s
         raise CalibrationError(f"{where}: calibrated for a {cal.shape[0]}x{cal.shape[1]} sensor "
                                f"but the session's frames are {shape[0]}x{shape[1]}")
     if cal.cfa.upper() != cfa.upper():
-        raise CalibrationError(f"{where}: calibrated with CFA {cal.cfa} but the session's sensor is {cfa}")
+        raise CalibrationError(f"{where}: calibrated with CFA {_short(cal.cfa)} but the session's sensor is "
+                               f"{_short(cfa)}")
+
+
+def _short(cfa: str) -> str:
+    """A CFA spec for a message: a periodic tile's spec holds all its values (optics.cfa)."""
+    return cfa if len(cfa) <= 24 else f"{cfa[:24]}... ({len(cfa.split(','))} values)"
 
 
 def check_session_geometry(cal: Calibration, mask_id: str, shot_offsets_px: list[Any], tolerance_px: float = 0.5,

@@ -248,8 +248,11 @@ SHA256 = r"(|[0-9a-f]{64})"
 _finite = Float()
 _pos_s = Float(0.0, MAX_EXPOSURE_S, lo_open=True)
 
+# a CFA spec (optics.cfa): a Bayer phase, "mono", or a periodic tile written out ("periodic:4x4:0.5,...")
+CFA_SPEC = Str(max_len=2048)
+
 SENSOR = Obj({"shape": List(Int(1, MAX_SIDE), 2, length=2), "black_level": Float(0.0),
-              "white_level": Float(0.0, lo_open=True), "bits": Int(1, 32), "cfa": Str(max_len=16)},
+              "white_level": Float(0.0, lo_open=True), "bits": Int(1, 32), "cfa": CFA_SPEC},
              required=("shape",))
 
 PLAN = Obj({"kind": Str(max_len=64), "n_shots": Int(0, MAX_SHOTS),
@@ -313,7 +316,7 @@ def validate_manifest(manifest: t.Any, where: str) -> dict[str, t.Any]:
 
 # -- the calibration meta and the light field meta --------------------------------------------------
 CALIBRATION_META = Obj({"format_version": Int(0, 1_000_000), "model": Opt(Obj({})), "sensor": Opt(SENSOR),
-                        "cfa": Str(max_len=16), "mask_id": Opt(Str(max_len=256)),
+                        "cfa": CFA_SPEC, "mask_id": Opt(Str(max_len=256)),
                         "stage_positions": Opt(List(Any(), MAX_SHOTS)),
                         "exposure": _pos_s, "gain": Float(0.0, MAX_GAIN, lo_open=True)})
 

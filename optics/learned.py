@@ -167,6 +167,14 @@ class LearnedOptics(nn.Module):
         m: torch.Tensor = self.mask(tuple(mask_shape), generator)
         return m
 
+    def mask_instance(self, mask_shape: tuple[int, int], seed: int = 0) -> torch.Tensor:
+        """The physical mask of ``seed``: a sample of 𝒟 per mask pixel ``[Hm, Wm, 3]`` float32, clamped onto
+        [0, 1] and quantised to 16 bits, exactly the values ``lfcam export-optics`` writes (PNG value / 65535)
+        for a mask of this shape and seed, so a bench that renders it sees the mask a lab would order."""
+        with torch.no_grad():
+            m = self.draw_mask(tuple(mask_shape), torch.Generator().manual_seed(seed)).double().clamp(0, 1)
+        return (torch.round(m * 65535) / 65535).float()
+
     def psi(self, n_shots: int, views: tuple[int, int], shape: tuple[int, int],
             generator: torch.Generator | None = None, mask: torch.Tensor | None = None) -> torch.Tensor:
         """ψ ``[N, U, V, H, W, 3]`` of a fresh draw (or of ``mask``, for pinhole/interpolated)."""

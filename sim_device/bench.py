@@ -1,7 +1,7 @@
 """The simulated optical bench: one shared optical state for the simulated devices.
 
 Light path: scene light field (or the calibration light) → colour-coded mask on the stage →
-Bayer CFA → sensor (vignetting × PRNU, Eq. 36 noise from :func:`optics.noise.exact`, hot pixels
+CFA (Bayer, or with ``optics`` a learned periodic one) → sensor (vignetting × PRNU, Eq. 36 noise from :func:`optics.noise.exact`, hot pixels
 with dark current, dead pixels, black level, 16-bit container).
 
 Everything physical comes from :mod:`optics`: ψ is :func:`optics.modulation.interpolated` (or
@@ -12,6 +12,13 @@ offset is the stage's *true* carriage position converted to mask pixels:
 
 (rows = stage axis 1, columns = stage axis 2). The read-back position the driver records differs
 from the carriage by the hidden backlash (see :mod:`sim_device.zaber_emulator`).
+
+Learned optics (``optics``, a :class:`optics.learned.LearnedOptics`): the sensor's CFA is the learned
+tile (its spec ``periodic:4x4:…``, rounded as ``lfcam export-optics`` writes ``cfa.csv``, is the
+sensor's ``cfa``), and the mask is the instance of 𝒟 drawn from ``optics_seed``
+(:meth:`~optics.learned.LearnedOptics.mask_instance`, the 16-bit values of export-optics' ``mask.png``
+for this mask's shape: ``lfcam export-optics MODEL --sensor HxW --views U --travel-px 16 --seed S``),
+instead of a U(0, 1) mask; the view shift is the optics' own.
 
 Sensor model and units (DN = digital numbers of the raw mosaic):
 
@@ -91,11 +98,15 @@ class Bench:
                  sensor: SensorModel | None = None, mask_pitch_um: float = 10.0,
                  mask_zero_um: tuple[float, float] = (500.0, 500.0), max_offset_px: float = 16.0,
                  view_shift_px: tuple[float, float] = (8.0, 8.0), stage_resolution_um: float = 0.047625,
-                 led_radiance: float = 1.0, led_gain_spread: float = 0.2, scene_radiance: float = 1.0):
+                 led_radiance: float = 1.0, led_gain_spread: float = 0.2, scene_radiance: float = 1.0,
+                 optics=None, optics_seed: int = 0, optics_source: dict | None = None):
         if model not in ("interpolated", "pinhole"):
             raise ValueError(f"sim bench model must be interpolated or pinhole, got {model!r}")
         self.shape = tuple(shape)
         self.views = tuple(views)
+        if optics is not None:
+            cfa = cfa_mod.periodic_spec(optics.cfa.tile)
+            view_shift_px = optics.view_shift
         self.cfa_name = cfa
         self.model = model
         self.seed = seed
@@ -127,8 +138,17 @@ class Bench:
         self.origin = cover.resolved_origin(self.views)
         self.mask_shape = cover.mask_shape(self.views, self.shape)
         self.view_shift = tuple(float(s) for s in view_shift_px)
-        self.mask = modulation.random_mask(self.mask_shape, g)          # [Hm, Wm, 3] in [0, 1)
-        self.mask_id = f"sim-mask-{seed}"
+        self.optics_info: dict | None = None
+        if optics is None:
+            self.mask = modulation.random_mask(self.mask_shape, g)      # [Hm, Wm, 3] in [0, 1)
+            self.mask_id = f"sim-mask-{seed}"
+        else:
+            self.mask = optics.mask_instance(self.mask_shape, optics_seed)
+            src = dict(optics_source or {})
+            digest = str(src.get("sha256", ""))[:12]
+            self.mask_id = f"learned-{digest + '-' if digest else ''}mask-{optics_seed}"
+            self.optics_info = {**src, "mask_seed": optics_seed, "mask_shape": list(self.mask_shape),
+                                "ccm_trained": optics.ccm, "cfa_period": optics.cfa.period}
         self.cfa = cfa_mod.make(cfa, self.shape)                          # [H, W, 3]
         # sensor response and defects
         yy, xx = np.meshgrid(np.linspace(-1, 1, H), np.linspace(-1, 1, W), indexing="ij")
@@ -350,4 +370,5 @@ class Bench:
                 "shape": list(self.shape), "cfa": self.cfa_name, "mask_id": self.mask_id,
                 "mask_pitch_um": self.mask_pitch_um, "mask_zero_um": list(self.mask_zero_um),
                 "view_shift_px": list(self.view_shift), "sensor": self.sensor.to_json(),
+                **({} if self.optics_info is None else {"optics": self.optics_info}),
                 "scene": {k: v for k, v in self.scene_meta.items() if isinstance(v, (str, int, float, list))}}

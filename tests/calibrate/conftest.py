@@ -9,7 +9,7 @@ VIEWS = (3, 3)
 
 
 def make_sessions(root, model="pinhole", seed=3, repeats=3, n_shots=2, bench_patch=None, shots=True,
-                  moved_um=0.0, exposure=None, shots_exposure=0.02, **bench_kw):
+                  moved_um=0.0, exposure=None, shots_exposure=0.02, flat_exposure=None, **bench_kw):
     from capture.acquire import acquire
     from capture.plans import calibration_plan, default_positions_um, shots_plan
     from sim_device.rig import open_sim_rig
@@ -20,7 +20,8 @@ def make_sessions(root, model="pinhole", seed=3, repeats=3, n_shots=2, bench_pat
             bench_patch(rig.bench)
         pos = default_positions_um(n_shots, rig.mapping)
         out["cal"] = acquire(root / "cal", calibration_plan(pos, VIEWS, repeats=repeats,
-                                                             **({} if exposure is None else {"exposure": exposure})),
+                                                             **({} if exposure is None else {"exposure": exposure}),
+                                                             flat_exposure=flat_exposure),
                              rig.camera, rig.stage, rig.light, rig.mapping, progress=False, cover=rig.cover,
                              on_frame=rig.on_frame).root
         out["truth"] = rig.bench.truth_calibration(rig.truth_offsets()[0])

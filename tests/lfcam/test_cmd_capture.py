@@ -47,3 +47,68 @@ def test_capture_still_refuses_a_folder_with_anything_else(tmp_path, capsys, str
     err = capsys.readouterr().err
     assert "--out exists and is not empty" in err and "starting a new session" not in err, err
     assert snapshot(out) == before
+
+
+@pytest.fixture
+def learned_model(tmp_path):
+    """A tiny model with learned optics (initial values, fixed seed), saved as training saves one."""
+    from optics.learned import LearnedOptics
+    from recon.models import save_model
+    from recon.unrolled import ModelConfig, UnrolledHQS
+
+    model = UnrolledHQS(ModelConfig(iterations=2, features=8))
+    model.optics = LearnedOptics("interpolated", seed=3)
+    save_model(tmp_path / "learned", model, {"optics": model.optics.to_json(), "n_shots": [1, 2]})
+    return tmp_path / "learned.safetensors", model.optics
+
+
+def test_capture_on_learned_optics_records_them_and_renders_the_exported_mask(tmp_path, capsys, learned_model):
+    import json
+
+    import cv2
+    import numpy as np
+
+    from lfio.session import Session
+    from optics.cfa import periodic_spec, spec_from_csv
+
+    path, optics = learned_model
+    out = tmp_path / "S"
+    assert main([*CAPTURE, "--optics", str(path), "--optics-seed", "2", "--out", str(out),
+                 "--truth", str(out / "truth")]) == 0
+    s = Session.open(out)
+    digest = hashlib.sha256(path.read_bytes()).hexdigest()
+    assert s.sensor.cfa == periodic_spec(optics.cfa.tile)
+    assert s.manifest["mask_id"] == f"learned-{digest[:12]}-mask-2"
+    assert s.manifest["devices"]["sim"]["optics"] == {"model": str(path), "file": path.name, "sha256": digest,
+                                                      "mask_seed": 2}
+    # a lab knows the same CFA from export-optics' table, and orders the same mask
+    fab = tmp_path / "fab"
+    assert main(["export-optics", str(path), "--out", str(fab), "--sensor", "32x32", "--views", "5",
+                 "--travel-px", "16", "--seed", "2"]) == 0
+    assert spec_from_csv((fab / "cfa.csv").read_text()) == s.sensor.cfa
+    png = cv2.imread(str(fab / "mask.png"), cv2.IMREAD_UNCHANGED)[..., ::-1] / 65535
+    with np.load(out / "truth" / "mask.npz", allow_pickle=False) as z:
+        assert z["mask"].shape == png.shape and np.abs(z["mask"] - png).max() < 1e-6
+    assert json.loads((fab / "mask.json").read_text())["sized_for"]["stage_travel_px"] == 16
+
+    # a calibration of another CFA is refused by reconstruct, in one line
+    assert main(["simulate", "dead-leaves:1:32x32", "--shots", "1", "--out", str(tmp_path / "bayer")]) == 0
+    capsys.readouterr()
+    assert main(["reconstruct", str(out), "--calibration", str(tmp_path / "bayer" / "truth" / "calibration.npz"),
+                 "--method", "min-norm", "--out", str(tmp_path / "r")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "calibrated with CFA RGGB" in err and "periodic:4x4" in err and len(err.splitlines()) == 1
+
+
+def test_learned_optics_need_the_direct_sim_camera_and_the_same_model_on_resume(tmp_path, capsys, learned_model):
+    path, _ = learned_model
+    assert main([*CAPTURE, "--camera", "sim:opencv", "--optics", str(path), "--out", str(tmp_path / "A")]) == 2
+    assert "--camera sim" in capsys.readouterr().err
+    assert not (tmp_path / "A").exists()
+    out = tmp_path / "B"
+    assert main([*CAPTURE, "--optics", str(path), "--out", str(out)]) == 0
+    path.write_bytes(path.read_bytes()[:-4] + b"\0\0\0\0")               # the model file changed since
+    capsys.readouterr()
+    assert main([*CAPTURE, "--optics", str(path), "--out", str(out), "--resume"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "not the one the session was captured with" in err and len(err.splitlines()) == 1

@@ -27,3 +27,36 @@ def test_periodic_repeats_any_tile_and_mono():
 def test_unknown_pattern_is_refused():
     with pytest.raises(ValueError, match="unknown Bayer pattern"):
         cfa.bayer((2, 2), "RGBG")
+
+
+def test_a_periodic_spec_holds_the_tile_and_round_trips():
+    g = torch.Generator().manual_seed(2)
+    t = torch.rand(4, 4, 3, generator=g)
+    spec = cfa.periodic_spec(t)
+    assert spec.startswith("periodic:4x4:") and len(spec.split(",")) == 48
+    assert cfa.period(spec) == 4 and cfa.period("RGGB") == 2 and cfa.period("mono") == 1
+    back = cfa.make(spec, (9, 7))
+    assert back.shape == (9, 7, 3)
+    assert torch.allclose(back[4:8, 4:7], t[:, :3], atol=5e-7)
+    assert cfa.period_of(back.numpy()) == 4 and cfa.period_of(cfa.bayer((6, 6)).numpy()) == 2
+    assert cfa.periodic_spec(cfa.tile(spec)) == spec                     # a fixed point: 6 decimals
+    assert cfa.describe(spec).startswith("periodic 4x4") and cfa.describe("RGGB") == "RGGB"
+
+
+def test_a_cfa_table_gives_the_spec_of_its_tile():
+    t = torch.tensor([[[1.0, 0.25, 0.0], [0.5, 0.5, 0.5]], [[0.0, 0.0, 1.0], [0.123456, 0.9, 0.1]]])
+    rows = ["row,col,R,G,B"] + [f"{i},{j},{t[i, j, 0]:.6f},{t[i, j, 1]:.6f},{t[i, j, 2]:.6f}"
+                                for i in range(2) for j in range(2)]
+    assert cfa.spec_from_csv("\n".join(reversed(rows[1:])).join([rows[0] + "\n", "\n"])) == cfa.periodic_spec(t)
+    with pytest.raises(ValueError, match="every pixel"):
+        cfa.spec_from_csv("\n".join(rows[:-1]))
+    with pytest.raises(ValueError, match="header"):
+        cfa.spec_from_csv("\n".join(rows[1:]))
+
+
+@pytest.mark.parametrize("bad", ["periodic:4x4:0.5", "periodic:2x3:" + ",".join(["0.5"] * 18),
+                                 "periodic:1x1:0.5,2,0.5", "periodic:1x1:0.5,nan,0.5", "periodic:9x9:" + ",".join(["1"] * 243),
+                                 "periodic:oops"])
+def test_a_bad_periodic_spec_is_refused(bad):
+    with pytest.raises(ValueError, match="bad periodic CFA"):
+        cfa.make(bad, (4, 4))

@@ -125,3 +125,28 @@ def test_emulator_move_time_follows_velocity():
         assert emu.handle("/1 1 move abs 999999")[0].endswith("BADDATA")     # beyond limit.max
     finally:
         emu.close()
+
+
+def test_learned_optics_give_the_bench_their_cfa_tile_and_mask_instance():
+    from optics import cfa as cfa_mod
+    from optics.learned import LearnedOptics
+
+    optics = LearnedOptics("interpolated", seed=4, view_shift=(6.0, 6.0))
+    b = Bench(shape=(24, 32), views=(3, 3), seed=2, optics=optics, optics_seed=5,
+              optics_source={"model": "m.safetensors", "sha256": "ab" * 32})
+    tile = optics.cfa.tile.detach()
+    assert b.cfa_name == cfa_mod.periodic_spec(tile) and b.sensor_info().cfa == b.cfa_name
+    assert torch.allclose(b.cfa[4:8, 8:12], tile, atol=5e-7)            # the tile, repeated over the sensor
+    assert b.view_shift == (6.0, 6.0)
+    assert torch.equal(b.mask, optics.mask_instance(b.mask_shape, 5))     # the instance of seed 5, 16-bit values
+    dn = b.mask.double() * 65535
+    assert float((dn - torch.round(dn)).abs().max()) < 0.01                # float32 of k / 65535
+    assert b.mask_id == "learned-abababababab-mask-5"
+    assert b.info()["optics"]["mask_seed"] == 5 and b.info()["cfa"] == b.cfa_name
+    # ψ is this mask through this CFA (the bench's own interpolated optics)
+    psi = b.psi_mask((0.0, 0.0))
+    want = modulation.interpolated(b.mask, (3, 3), b.cfa, b.geometry([(0.0, 0.0)]))[0]
+    assert torch.allclose(psi, want)
+    assert (psi > 0).all()                                               # every pixel passes every colour
+    other = Bench(shape=(24, 32), views=(3, 3), seed=2, optics=optics, optics_seed=6)
+    assert not torch.equal(other.mask, b.mask) and other.mask_id == "learned-mask-6"
