@@ -59,6 +59,12 @@ class OptimConfig:
     # k < K iterations (UnrolledHQS.stop_after) gives a usable light field. false: V_K alone
     anytime: bool = False
     anytime_weights: list[float] = field(default_factory=list)
+    # distillation: a model (a shipped name or a .safetensors path) whose reconstruction of the
+    # same shots, with its own inference settings (self-ensemble, consistency steps) and computed
+    # without gradients, is the loss target; distill weights it against the ground truth:
+    # (1 − distill)·L1(out, lf) + distill·L1(out, teacher's), for V_K or for every iterate (anytime)
+    teacher: str = ""
+    distill: float = 1.0
 
 
 PRECISIONS = ("fp32", "bf16")
@@ -203,6 +209,9 @@ def validate(cfg: TrainConfig) -> None:
                                            and sum(cfg.optim.anytime_weights) > 0),
          f"optim.anytime_weights must list model.iterations = {m.iterations} weights >= 0 with a positive sum"),
         (not cfg.optim.anytime or m.self_ensemble == 1, "optim.anytime needs model.self_ensemble = 1"),
+        (0.0 <= cfg.optim.distill <= 1.0, f"optim.distill must be in [0, 1], not {cfg.optim.distill}"),
+        (bool(cfg.optim.teacher) or cfg.optim.distill == 1.0, "optim.distill is set but optim.teacher is not"),
+        (not cfg.optim.teacher or d.optics == "fixed", "optim.teacher needs data.optics = \"fixed\""),
     ]
     for ok, msg in checks:
         if not ok:
@@ -351,11 +360,14 @@ class WeightAverage:
 
 
 def train_step(net: torch.nn.Module, model: UnrolledHQS, opt: torch.optim.Optimizer, sampler: PatchSampler,
-               gen: torch.Generator, cfg: TrainConfig, n_shots: int, device: str) -> torch.Tensor:
+               gen: torch.Generator, cfg: TrainConfig, n_shots: int, device: str,
+               teacher: UnrolledHQS | None = None) -> torch.Tensor:
     """One optimisation step on a fresh batch at ``n_shots`` shots; returns the L1 loss.
 
     ``net`` is what the forward pass runs (``model`` itself, or its DDP wrapper); clipping and
-    the μ projection act on ``model``'s parameters."""
+    the μ projection act on ``model``'s parameters. With a ``teacher`` (:func:`load_teacher`),
+    the loss targets its reconstruction of the batch's shots (:func:`teach`), weighted by
+    ``optim.distill`` against the ground truth."""
     lf = torch.from_numpy(np.stack([sampler.patch() for _ in range(cfg.data.batch)]))
     camera = CameraFamily.from_json(cfg.data.camera) if cfg.data.psi == "camera" else None
     optics = getattr(model, "optics", None)   # learned optics (optics.learned), trained with the network
@@ -364,14 +376,15 @@ def train_step(net: torch.nn.Module, model: UnrolledHQS, opt: torch.optim.Optimi
     else:
         b = simulate_batch(lf, n_shots, cfg.data.ccm, cfg.data.cfa, cfg.data.noise, gen, cfg.data.pixel_dropout,
                            camera=camera)
+    taught = teach(teacher, b["shots"].to(device), b["psi"].to(device)) if teacher is not None else None
     with torch.autocast(torch.device(device).type, dtype=torch.bfloat16, enabled=cfg.run.precision == "bf16"):
         if cfg.optim.anytime:
             loss = anytime_loss(model, b["shots"].to(device), b["psi"].to(device), b["lf"].to(device),
-                                cfg.optim.anytime_weights)
+                                cfg.optim.anytime_weights, taught, cfg.optim.distill)
         else:
             pred = net(b["shots"].to(device), b["psi"].to(device))
     if not cfg.optim.anytime:
-        loss = F.l1_loss(pred.float(), b["lf"].to(device))
+        loss = target_l1(pred.float(), b["lf"].to(device), taught, cfg.optim.distill)
     objective = loss
     if optics is not None and cfg.data.entropy_weight:
         objective = loss - cfg.data.entropy_weight * optics.entropy(cfg.data.entropy_samples, gen)
@@ -386,12 +399,14 @@ def train_step(net: torch.nn.Module, model: UnrolledHQS, opt: torch.optim.Optimi
 
 
 def anytime_loss(model: UnrolledHQS, I: torch.Tensor, psi: torch.Tensor, lf: torch.Tensor,
-                 weights: list[float] | None = None) -> torch.Tensor:
+                 weights: list[float] | None = None, taught: torch.Tensor | None = None,
+                 distill: float = 1.0) -> torch.Tensor:
     """Σ_k w_k · L1(finish(V_k), lf) over the iterates V_1 … V_K of ``model`` (self-ensemble 1).
 
     ``I [B, N, H, W]``, ``psi [B, N, C, H, W]``, ``lf [B, C, H, W]``; ``weights``: K numbers
     (normalised to sum 1), default equal. Each V_k is finished as an anytime output is at
     inference (clip, or the model's consistency steps), so the loss scores what a user gets.
+    With a teacher's reconstruction ``taught [B, C, H, W]``, each term is :func:`target_l1`'s mix.
     """
     from recon.adaptive import iterates
 
@@ -402,8 +417,67 @@ def anytime_loss(model: UnrolledHQS, I: torch.Tensor, psi: torch.Tensor, lf: tor
     total = lf.new_zeros(())
     for k, V in enumerate(iterates(model, op, I)):
         if w[k] > 0:
-            total = total + w[k] * F.l1_loss(model.finish(op, V, I).float(), lf)
+            total = total + w[k] * target_l1(model.finish(op, V, I).float(), lf, taught, distill)
     return total
+
+
+def target_l1(pred: torch.Tensor, lf: torch.Tensor, taught: torch.Tensor | None = None,
+              distill: float = 1.0) -> torch.Tensor:
+    """L1 of ``pred`` against the ground truth ``lf``, or, given a teacher's reconstruction
+    ``taught`` of the same shots, ``(1 − distill)·L1(pred, lf) + distill·L1(pred, taught)``."""
+    if taught is None:
+        return F.l1_loss(pred, lf)
+    if distill >= 1.0:
+        return F.l1_loss(pred, taught)
+    return (1.0 - distill) * F.l1_loss(pred, lf) + distill * F.l1_loss(pred, taught)
+
+
+def load_teacher(cfg: TrainConfig, device: str) -> UnrolledHQS:
+    """The model ``optim.teacher`` names, frozen and in eval mode, with its own inference settings;
+    a ConfigError when it is missing, reconstructs other views or colours, or was not trained for
+    every N in ``data.n_shots``."""
+    from recon.models import ModelError, load_model, model_card
+
+    name = cfg.optim.teacher
+    try:
+        teacher = load_model(name, device)
+    except ModelError as e:
+        raise ConfigError(f"optim.teacher: {e}") from None
+    t, m = teacher.config, cfg.model
+    if tuple(t.views) != tuple(m.views) or t.colours != m.colours:
+        raise ConfigError(f"optim.teacher {name} reconstructs {tuple(t.views)} views of {t.colours} colours, "
+                          f"the model {tuple(m.views)} of {m.colours}")
+    trained = model_card(name).get("n_shots")
+    if trained and not set(cfg.data.n_shots) <= set(trained):
+        raise ConfigError(f"optim.teacher {name} was trained for N in {trained}, data.n_shots is {cfg.data.n_shots}")
+    return teacher.requires_grad_(False)
+
+
+@torch.no_grad()
+def teach(teacher: UnrolledHQS, I: torch.Tensor, psi: torch.Tensor) -> torch.Tensor:
+    """The teacher's reconstruction ``[B, C, H, W]`` of shots ``I [B, N, H, W]`` through ``psi
+    [B, N, C, H, W]`` (its self-ensemble and consistency steps included), in fp32 and without
+    gradients: the distillation target."""
+    with torch.autocast(I.device.type, enabled=False):
+        return teacher(I.float(), psi.float())
+
+
+def _teacher_card(cfg: TrainConfig) -> dict:
+    """The card's record of a distillation teacher: its name, the weight of its term and the
+    settings and validation PSNR it taught with (read from its own card)."""
+    if not cfg.optim.teacher:
+        return {}
+    from recon.models import resolve
+
+    path = resolve(cfg.optim.teacher)
+    tc = json.loads(path.with_suffix(".json").read_text())
+    tcfg, tcard = tc.get("config", {}), tc.get("card", {})
+    keys = ("iterations", "features", "layers", "self_ensemble", "consistency_steps")
+    record = {"model": cfg.optim.teacher, "distill": cfg.optim.distill, **{k: tcfg.get(k) for k in keys}}
+    for k in ("val_psnr_begonia", "val_psnr"):
+        if k in tcard:
+            record[k] = tcard[k]
+    return {"teacher": record}
 
 
 def param_groups(model: torch.nn.Module) -> list[dict] | object:
@@ -518,6 +592,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, init: s
         if device.startswith("cuda"):
             device = f"cuda:{int(os.environ.get('LOCAL_RANK', 0))}"
             torch.cuda.set_device(device)
+    teacher = load_teacher(cfg, device) if cfg.optim.teacher else None   # refused before anything is written
     out = Path(cfg.run.out)
     ckpt = out / "checkpoint.safetensors"
     log_path = out / "log.csv"
@@ -550,7 +625,8 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, init: s
         if rank == 0:
             src, card = resolve(init), model_card(init)
             parent = src.parent.name if src.parent.parent.name == "runs" else str(src)
-            record_lineage(out, parent, card.get("steps", 0), card.get("hours", 0.0), restart=True)
+            record_lineage(out, parent, card.get("steps", 0), card.get("hours", 0.0), restart=True,
+                           teacher=cfg.optim.teacher or None)
     opt = torch.optim.Adam(param_groups(model), lr=cfg.optim.lr, betas=cfg.optim.betas, eps=cfg.optim.eps)
     sampler = PatchSampler(cfg.data, seed=cfg.run.seed * 1000 + rank)
     gen = torch.Generator().manual_seed(cfg.run.seed * 1000 + rank + 1)
@@ -600,7 +676,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, init: s
             for g_ in opt.param_groups:
                 g_["lr"] = lr
             n = shots_choices[int(torch.randint(len(shots_choices), (1,), generator=gen))]
-            loss = train_step(ddp, model, opt, sampler, gen, cfg, n, device)
+            loss = train_step(ddp, model, opt, sampler, gen, cfg, n, device, teacher)
             if average:
                 average.update(model)
             state["step"] = step + 1
@@ -651,14 +727,17 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, init: s
 LINEAGE_FILE = "lineage.json"
 
 
-def record_lineage(out: Path, parent: str, step: int, hours: float, restart: bool) -> None:
+def record_lineage(out: Path, parent: str, step: int, hours: float, restart: bool,
+                   teacher: str | None = None) -> None:
     """Write ``OUT/lineage.json``: what this run started from, for its model card's history.
 
     ``parent`` is the run (its folder name under runs/) or the model file it started from; ``step``
     and ``hours`` say how far that had trained. ``restart`` is true for a warm start (``--init``:
-    this run counts its steps from 0) and false for a fork (scripts/fork_run.py: it counts on)."""
+    this run counts its steps from 0) and false for a fork (scripts/fork_run.py: it counts on).
+    ``teacher``: the model this run was distilled from (``optim.teacher``), if any."""
     (out / LINEAGE_FILE).write_text(json.dumps(
-        {"parent": parent, "step": int(step), "hours": round(float(hours), 6), "restart": restart}, indent=2))
+        {"parent": parent, "step": int(step), "hours": round(float(hours), 6), "restart": restart,
+         **({"teacher": teacher} if teacher else {})}, indent=2))
 
 
 def read_lineage(out: Path) -> dict | None:
@@ -729,7 +808,8 @@ def _card(cfg: TrainConfig, state: dict) -> dict:
             **({"val_ccm": cfg.run.val_ccm} if cfg.run.val_ccm != "independent" else {}),
             **({"val_noise": cfg.run.val_noise} if cfg.run.val_noise != "none" else {}),
             "ccm": d.ccm, "cfa": d.cfa, "noise": d.noise, **_optics_card(cfg), **({"ema": cfg.optim.ema} if cfg.optim.ema else {}),
-            **({"anytime_loss": {"weights": cfg.optim.anytime_weights or "equal"}} if cfg.optim.anytime else {})}
+            **({"anytime_loss": {"weights": cfg.optim.anytime_weights or "equal"}} if cfg.optim.anytime else {}),
+            **_teacher_card(cfg)}
 
 
 def _best_val(out: Path) -> float:
