@@ -18,6 +18,7 @@ import time
 from pathlib import Path
 
 from lfcam.errors import UserError
+from lfio import schema as sc
 
 NAME = "calibrate"
 HELP = "estimate psi from a calibration session (or --check a calibration against a shots session)"
@@ -37,6 +38,10 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--overwrite", action="store_true",
                    help="replace an existing --out (it is replaced only once the new file is complete)")
+    p.add_argument("--threads", type=sc.count(1, 256), default=1,
+                   help="CPU threads for the fits (default 1: on a busy machine more threads than free cores make "
+                        "the many small sparse products wait on each other, up to 10x slower; 2 pays off on an idle "
+                        "2-core machine at full sensor size)")
     p.add_argument("--no-verify", action="store_true",
                    help="use frames whose sha256 differs from the manifest's (with a warning) instead of refusing")
 
@@ -99,6 +104,7 @@ def run(a: argparse.Namespace) -> int:
         raise UserError(f"{out}: is a folder, not a calibration file")
     report = Path(a.report) if a.report else None
     with stages("imports"):
+        import torch
         from tqdm import tqdm
 
         from calibrate.pipeline import calibrate
@@ -123,6 +129,7 @@ def run(a: argparse.Namespace) -> int:
 
     with stages("open session"):
         session = Session.open(a.session, verify=not a.no_verify)
+    torch.set_num_threads(a.threads)
     t = time.perf_counter()
     try:
         cal, summary = calibrate(session, model=a.model, log=log_and_advance, kinds=kinds)
