@@ -13,6 +13,7 @@ import torch
 
 from lfio.calibration import CompactPsi
 from optics.layout import channels_to_lf, psi_to_channels
+from recon.engine import tune_allocator
 
 Reconstructor = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
 
@@ -44,6 +45,7 @@ def reconstruct_tiled(fn: Reconstructor, shots: torch.Tensor | np.ndarray,
     """
     if tile % 2 or margin % 2:
         raise ValueError(f"tile ({tile}) and margin ({margin}) must be even (stride-2 priors keep their phase)")
+    tune_allocator()      # a fresh feature map per layer, without page faults (recon.engine)
     shots = torch.as_tensor(shots)
     if isinstance(psi, CompactPsi):
         window = lambda rows, cols: torch.from_numpy(psi.dense(rows, cols))   # noqa: E731
