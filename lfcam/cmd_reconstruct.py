@@ -27,7 +27,7 @@ HELP = "reconstruct a light field from a session and a calibration"
 
 
 def configure(p: argparse.ArgumentParser) -> None:
-    from recon.names import ENSEMBLE_SIZES, METHODS
+    from recon.names import DEFAULT_ENGINE, ENGINES, ENSEMBLE_SIZES, METHODS
 
     p.add_argument("session", help="session directory (from lfcam capture or lfcam simulate)")
     p.add_argument("--calibration", required=True, metavar="CAL", help="calibration file (.npz)")
@@ -59,6 +59,11 @@ def configure(p: argparse.ArgumentParser) -> None:
                         "~/.cache/lfcam/bench.json if present, else the shipped front, its times scaled by a "
                         "short timing probe here)")
     p.add_argument("--device", default="cpu", type=sc.device, help="cpu, cuda or cuda:N (default cpu)")
+    p.add_argument("--engine", default=DEFAULT_ENGINE, choices=ENGINES,
+                   help="how cf-hqs/ss-hqs run the prior's convolutions: channels-last (NHWC feature maps, "
+                        "the fastest measured on the CPU, docs/benchmarks.md), eager (NCHW) or auto "
+                        "(channels-last on the CPU, eager on a GPU); same results to ~1e-5 "
+                        f"(default {DEFAULT_ENGINE})")
     p.add_argument("--tile", type=sc.count(0, sc.MAX_SIDE), default=0,
                    help="tile core size in pixels, even (memory vs speed); default 0 = the whole image up to "
                         "1 Mpixel, else 512")
@@ -178,6 +183,9 @@ def run(a: argparse.Namespace) -> int:
                 method = make_method(a.method, N, model, a.device, views, a.self_ensemble)
         except ModelError as e:
             raise UserError(str(e)) from None
+        if getattr(method, "model", None) is not None:
+            from recon.engine import prepare
+            prepare(method.model, a.engine)
     bar = tqdm(desc=f"{method.name}", unit="step" if hasattr(method, "model") else "tile", leave=False,
                disable=True if a.no_progress else None)
 
