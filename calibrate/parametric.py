@@ -27,6 +27,7 @@ Residuals are measured on the good pixels' recorded colours only (the CFA's zero
 from __future__ import annotations
 
 import math
+from collections import OrderedDict
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -82,37 +83,40 @@ class _Op:
             self.tile_c = tile.argmax(-1)                                       # [2, 2] colour of each parity
             self.Hp = ((H + 1) // 2, H // 2)
             self.Wp = ((W + 1) // 2, W // 2)
+        self._axes: OrderedDict[tuple, _AxisMats] = OrderedDict()
 
-    def build(self, geometry: om.MaskGeometry, shots=None):
-        """Throughput matrices per shot (optionally only ``shots``), all views of an axis stacked:
-        ``(By [U·H, Hm], Bx [V·W, Wm], Byᵀ, Bxᵀ)``."""
+    AXIS_CACHE = 64            # axes kept by build(): a geometry step needs ≈ 4·(2 + 2N) of them
+
+    def build(self, geometry: om.MaskGeometry, shots=None) -> dict[int, "_ShotMats"]:
+        """Throughput matrices per shot (optionally only ``shots``), all views of an axis stacked
+        (:class:`_ShotMats`).
+
+        Each axis of each shot depends only on that axis' view shift, pitch, origin and offset, so the axes
+        are kept in a small cache: a finite-difference step of one offset builds one new axis of one shot,
+        and the products that a step does not use (transposes, squares) are never formed."""
         g = geometry
+        origin = g.resolved_origin(self.views)
         idx = range(g.n_shots) if shots is None else shots
-        out = {}
-        for n in idx:
-            gn = om.MaskGeometry(view_shift=g.view_shift, pitch=g.pitch, offsets=[g.offsets[n]], origin=g.origin)
-            (By, Bx), = om.throughput_matrices(self.views, self.shape, self.mask_shape, gn,
-                                               interpolated=(self.kind == "interpolated"))
-            split = None
-            if self.bayer:
-                sBy = [_vstack([_rows(b, a) for b in By]) for a in (0, 1)]
-                sBx = [_vstack([_rows(b, a) for b in Bx]) for a in (0, 1)]
-                # CSR with ``@``: ≈ 2–3× faster than COO ``torch.sparse.mm`` for these products (measured)
-                split = tuple([_csr(b) for b in l] for l in (sBy, sBx, [b.t().coalesce() for b in sBy],
-                                                             [b.t().coalesce() for b in sBx]))
-            By, Bx = _vstack(By), _vstack(Bx)
-            out[n] = (By, Bx, By.t().coalesce(), Bx.t().coalesce(), split)
+        return {n: _ShotMats(*(self._axis(a, g.view_shift[a], g.pitch[a], origin[a], g.offsets[n][a])
+                               for a in (0, 1))) for n in idx}
+
+    def _axis(self, a: int, view_shift: float, pitch: float, origin: float, offset: float) -> "_AxisMats":
+        key = (a, float(view_shift), float(pitch), float(origin), float(offset))
+        cache = self._axes
+        if key in cache:
+            cache.move_to_end(key)
+            return cache[key]
+        beta = om.throughput_1d(self.views[a], self.shape[a], self.mask_shape[a], view_shift, pitch, origin, offset,
+                                interpolated=(self.kind == "interpolated"))
+        cache[key] = out = _AxisMats(beta)
+        while len(cache) > self.AXIS_CACHE:
+            cache.popitem(last=False)
         return out
 
     @staticmethod
-    def squared(mats):
-        def sq(b):
-            if b.layout == torch.sparse_csr:
-                return torch.sparse_csr_tensor(b.crow_indices(), b.col_indices(), b.values() ** 2, b.shape,
-                                               check_invariants=False)
-            return torch.sparse_coo_tensor(b.indices(), b.values() ** 2, b.shape, check_invariants=False).coalesce()
-        return {n: tuple(sq(b) for b in m[:4]) + ((None if m[4] is None else tuple([sq(b) for b in l] for l in m[4])),)
-                for n, m in mats.items()}
+    def squared(mats: dict[int, "_ShotMats"]) -> dict[int, "_ShotMats"]:
+        """The same matrices with every entry squared (for the normal equations' diagonal)."""
+        return {n: m.squared() for n, m in mats.items()}
 
     @property
     def gather(self) -> torch.Tensor:
@@ -150,9 +154,9 @@ class _Op:
             self._scatter_b = inv
         return self._gather_b
 
-    def _forward_bayer(self, m: torch.Tensor, split) -> torch.Tensor:
+    def _forward_bayer(self, m: torch.Tensor, mats_n: "_ShotMats") -> torch.Tensor:
         """All parity blocks of one shot, concatenated (see :attr:`gather_bayer`)."""
-        sBy, sBx, _, _ = split
+        sBy, sBx = mats_n.y.par, mats_n.x.par
         U, V = self.views
         Hm, Wm, L = m.shape
         out = []
@@ -167,9 +171,9 @@ class _Op:
                 out.append((sBx[b] @ tb).reshape(-1))                                          # [V·W_b · U·H_a]
         return torch.cat(out)
 
-    def _adjoint_bayer(self, z: torch.Tensor, split, acc: torch.Tensor) -> None:
+    def _adjoint_bayer(self, z: torch.Tensor, mats_n: "_ShotMats", acc: torch.Tensor) -> None:
         """Transpose of :meth:`_forward_bayer`, accumulated into ``acc [Hm, Wm, 3]``."""
-        _, _, sByT, sBxT = split
+        sByT, sBxT = mats_n.y.parT, mats_n.x.parT
         U, V = self.views
         Hm, Wm, _ = acc.shape
         pos = 0
@@ -190,7 +194,7 @@ class _Op:
 
     def _stacked(self, m: torch.Tensor, mats_n) -> torch.Tensor:
         """``B m`` for every view of one shot as ``[V·W, U·H·3]``."""
-        By, Bx = mats_n[0], mats_n[1]
+        By, Bx = mats_n.y.full, mats_n.x.full
         U, V = self.views
         H, W = self.shape
         Hm, Wm, L = m.shape
@@ -201,8 +205,8 @@ class _Op:
     def forward_shot(self, m: torch.Tensor, mats_n, scale: torch.Tensor | None) -> torch.Tensor:
         """``[U, V, K]``: scale · CFA · (B m) at the selected entries for one shot."""
         U, V = self.views
-        if self.bayer and mats_n[4] is not None:
-            z = self._forward_bayer(m, mats_n[4])
+        if self.bayer:
+            z = self._forward_bayer(m, mats_n)
             return torch.index_select(z, 0, self.gather_bayer).reshape(U, V, self.K) * self._factor(scale)
         z = self._stacked(m, mats_n).reshape(-1)
         return torch.index_select(z, 0, self.gather).reshape(U, V, self.K) * self._factor(scale)
@@ -220,17 +224,17 @@ class _Op:
         H, W = self.shape
         Hm, Wm = self.mask_shape
         f = self._factor(scale)
-        if self.bayer and all(mats[n][4] is not None for n in mats):
+        if self.bayer:
             acc = torch.zeros(Hm, Wm, 3)
             _ = self.gather_bayer
             zero = torch.zeros(1)
             for i, n in enumerate(sorted(mats)):
                 z = torch.index_select(torch.cat([(res[i] * f).reshape(-1), zero]), 0, self._scatter_b)
-                self._adjoint_bayer(z, mats[n][4], acc)
+                self._adjoint_bayer(z, mats[n], acc)
             return acc
         acc = torch.zeros(Hm, Wm * 3)
         for i, n in enumerate(sorted(mats)):
-            ByT, BxT = mats[n][2], mats[n][3]
+            ByT, BxT = mats[n].y.fullT, mats[n].x.fullT
             z = torch.zeros(V * W * U * H * 3)
             z[self.gather] = (res[i] * f).reshape(-1)
             t = torch.sparse.mm(BxT, z.reshape(V * W, U * H * 3))                # [Wm, U·H·3]
@@ -249,29 +253,87 @@ class _Op:
         return out
 
 
-def _vstack(mats: list[torch.Tensor]) -> torch.Tensor:
-    """Stack sparse ``[h, w]`` matrices vertically into ``[len·h, w]``."""
-    h, w = mats[0].shape
-    idx = torch.cat([b.indices() + torch.tensor([[j * h], [0]]) for j, b in enumerate(mats)], 1)
-    val = torch.cat([b.values() for b in mats])
-    return torch.sparse_coo_tensor(idx, val, (len(mats) * h, w), check_invariants=False).coalesce()
+class _AxisMats:
+    """The throughput matrices of one axis of one shot, every view stacked, from β ``[J, n, n_mask]``
+    (:func:`optics.modulation.throughput_1d`), each formed on first use:
+
+    * ``full`` ``[J·n, n_mask]`` (COO) and ``fullT`` its transpose: the general path;
+    * ``par[a]`` ``[J·n_a, n_mask]``, the rows of parity a of every view, and ``parT[a]`` its transpose (both
+      CSR): the Bayer path (:meth:`_Op._forward_bayer`).
+
+    ``squared()`` is the same with every (float32) entry squared."""
+
+    def __init__(self, beta: np.ndarray | None, base: "_AxisMats | None" = None):
+        self._beta = beta
+        self._base = base
+        self._made: dict[object, object] = {}
+        self._sq: _AxisMats | None = None
+
+    def _get(self, key, make):
+        if key not in self._made:
+            self._made[key] = make()
+        return self._made[key]
+
+    def _rows(self, a: int | None) -> np.ndarray:
+        b = self._beta
+        return (b if a is None else b[:, a::2]).reshape(-1, b.shape[2])
+
+    @property
+    def full(self) -> torch.Tensor:
+        return self._get("full", lambda: _square(self._base.full) if self._base is not None else _coo(self._rows(None)))
+
+    @property
+    def fullT(self) -> torch.Tensor:
+        return self._get("fullT", lambda: _square(self._base.fullT) if self._base is not None else self.full.t().coalesce())
+
+    @property
+    def par(self) -> list[torch.Tensor]:
+        return self._get("par", lambda: [_square(b) for b in self._base.par] if self._base is not None
+                         else [_csr(_coo(self._rows(a))) for a in (0, 1)])
+
+    @property
+    def parT(self) -> list[torch.Tensor]:
+        return self._get("parT", lambda: [_square(b) for b in self._base.parT] if self._base is not None
+                         else [_csr(_coo(self._rows(a)).t().coalesce()) for a in (0, 1)])
+
+    def squared(self) -> "_AxisMats":
+        if self._sq is None:
+            self._sq = _AxisMats(None, base=self)
+        return self._sq
+
+
+@dataclass
+class _ShotMats:
+    """One shot's throughput matrices: axis ``y`` (rows, views u) and ``x`` (columns, views v)."""
+    y: _AxisMats
+    x: _AxisMats
+
+    def squared(self) -> "_ShotMats":
+        return _ShotMats(self.y.squared(), self.x.squared())
+
+
+def _coo(a: np.ndarray) -> torch.Tensor:
+    """Sparse float32 COO of a dense 2-D array (its nonzeros, in row-major order: coalesced already)."""
+    idx = np.nonzero(a)
+    return torch.sparse_coo_tensor(torch.as_tensor(np.stack(idx), dtype=torch.long),
+                                   torch.as_tensor(a[idx], dtype=torch.float32), a.shape,
+                                   check_invariants=False, is_coalesced=True)
+
+
+def _square(b: torch.Tensor) -> torch.Tensor:
+    if b.layout == torch.sparse_csr:
+        return torch.sparse_csr_tensor(b.crow_indices(), b.col_indices(), b.values() ** 2, b.shape,
+                                       check_invariants=False)
+    return torch.sparse_coo_tensor(b.indices(), b.values() ** 2, b.shape, check_invariants=False, is_coalesced=True)
 
 
 def _csr(b: torch.Tensor) -> torch.Tensor:
+    """CSR with ``@``: ≈ 2–3× faster than COO ``torch.sparse.mm`` for these products (measured)."""
     import warnings
 
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", message="Sparse CSR tensor support is in beta")
         return b.to_sparse_csr()
-
-
-def _rows(b: torch.Tensor, parity: int) -> torch.Tensor:
-    """The rows ``parity::2`` of a sparse ``[h, w]`` matrix."""
-    h, w = b.shape
-    i, j = b.indices()
-    keep = (i % 2) == parity
-    return torch.sparse_coo_tensor(torch.stack([i[keep] // 2, j[keep]]), b.values()[keep],
-                                   ((h - parity + 1) // 2, w), check_invariants=False).coalesce()
 
 
 def _compact(op: _Op, psi: np.ndarray) -> torch.Tensor:
