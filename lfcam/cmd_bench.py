@@ -14,6 +14,9 @@ number of pixels. The work is per pixel, so the scaling is close to linear; smal
 the times somewhat (per-call overheads are scaled too: at 48x64 the learned models by about 30 %,
 hqs-tv by up to 1.4-1.8x; docs/benchmarks.md).
 
+--optics MODEL renders the shots through a learned-optics model's CFA and a draw of its mask
+distribution (through its own CCM model) instead; the configurations stay the shipped ones.
+
 LIGHTFIELD: a folder of views, a light field .npz, dead-leaves[:SEED[:HxW]], or "sample" (the
 shipped Begonia crop). Default: dead-leaves:1 and sample, both at --size (centre crop).
 
@@ -59,6 +62,10 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--save-front", action="store_true",
                    help="also save bench.json as this machine's speed-accuracy front, the one lfcam reconstruct "
                         "--quality/--budget chooses from: $LFCAM_FRONT, else ~/.cache/lfcam/bench.json")
+    p.add_argument("--optics", metavar="MODEL", default=None,
+                   help="simulate the shots through MODEL's learned optics (its CFA and a draw of its mask "
+                        "distribution, seed --seed) instead of independent U(0, 1) x Bayer psi; the configurations "
+                        "stay the shipped ones (MODEL's own network is not among them)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -124,6 +131,9 @@ def run(a: argparse.Namespace) -> int:
     out = Path(a.out)
     _check_out(out, a.overwrite)
     shots = _parse_shots(a.shots)
+    if a.optics and (a.stability or a.save_front):
+        raise UserError("--optics benches shots through learned optics; it does not apply to --stability, and "
+                        "its figures are not this machine's front (--save-front)")
     if a.stability:
         return _stability(a, shots)
 
@@ -146,6 +156,14 @@ def run(a: argparse.Namespace) -> int:
     threads = a.threads or torch.get_num_threads()
     if threads < 1:
         raise UserError("--threads must be at least 1")
+    optics = None
+    if a.optics:
+        from recon.models import ModelError, load_optics
+        try:
+            optics = load_optics(a.optics)
+        except ModelError as e:
+            raise UserError(str(e)) from None
+        print(f"shots through the learned optics of {a.optics} ({optics.ccm}, seed {a.seed})")
     scenes = [bench.load_scene(s, size) for s in (a.lightfields or bench.DEFAULT_SCENES)]
 
     def selected(N):
@@ -159,7 +177,7 @@ def run(a: argparse.Namespace) -> int:
     results = []
     for name, lf in scenes:
         for N in shots:
-            s, p = bench.simulate_shots(lf, N, seed=a.seed)
+            s, p = bench.simulate_shots(lf, N, seed=a.seed, optics=optics)
             bench.warm_up(s, p, threads)
             for cfg in selected(N):
                 bar.set_description(f"{name}, N={N}: {cfg.label}"[:60])

@@ -169,9 +169,12 @@ def make_configured_method(cfg: Configuration):
 
 
 def simulate_shots(lf: np.ndarray, n_shots: int, seed: int = 0, ccm: str = "independent",
-                   noise_spec: str = "none", cfa: str = "RGGB") -> tuple[np.ndarray, np.ndarray]:
+                   noise_spec: str = "none", cfa: str = "RGGB", optics=None) -> tuple[np.ndarray, np.ndarray]:
     """Shots ``[N, H, W]`` and ψ ``[N, U, V, H, W, 3]`` of ``lf [U, V, H, W, 3]``, as a session
     simulated with ``lfcam simulate`` and read by ``lfcam reconstruct`` would give them.
+    ``optics``: learned optics (:class:`optics.learned.LearnedOptics`) whose ψ, a draw of their CFA
+    and mask distribution through their own CCM model (as ``lfcam simulate --optics``), replaces
+    ``ccm`` × ``cfa``.
 
     The forward model of :mod:`optics` (ψ of the CCM model × the view's aperture share, the
     sensing operator, Eq. 36 noise), then ψ and the shots brought to the training scale of ψ
@@ -184,7 +187,11 @@ def simulate_shots(lf: np.ndarray, n_shots: int, seed: int = 0, ccm: str = "inde
 
     U, V, H, W, _ = lf.shape
     g = torch.Generator().manual_seed(seed)
-    psi, _ = modulation.sample(ccm, n_shots, (U, V), cfa_mod.make(cfa, (H, W)), g)
+    if optics is None:
+        psi, _ = modulation.sample(ccm, n_shots, (U, V), cfa_mod.make(cfa, (H, W)), g)
+    else:
+        with torch.no_grad():
+            psi = optics.psi(n_shots, (U, V), (H, W), g).float()
     psi = psi * modulation.aperture_fraction((U, V))
     shots = SensingOperator(psi_to_channels(psi)[None]).A(lf_to_channels(torch.from_numpy(lf))[None])[0]
     sensor = noise.parse(noise_spec)
@@ -248,12 +255,13 @@ def warm_up(shots: np.ndarray, psi: np.ndarray, threads: int) -> None:
 
 def run_bench(scenes: Iterable[tuple[str, np.ndarray]], shots: Sequence[int], quick: bool = False,
               threads: int = 1, seed: int = 0, progress: Callable[[Configuration, str], None] | None = None,
-              clock: str = "wall") -> list[Result]:
-    """Measure every configuration for each N in ``shots`` on each ``(name, lf)`` scene."""
+              clock: str = "wall", optics=None) -> list[Result]:
+    """Measure every configuration for each N in ``shots`` on each ``(name, lf)`` scene (shots through
+    ``optics``, learned optics, if given: :func:`simulate_shots`)."""
     results = []
     for name, lf in scenes:
         for N in shots:
-            s, p = simulate_shots(lf, N, seed=seed)
+            s, p = simulate_shots(lf, N, seed=seed, optics=optics)
             warm_up(s, p, threads)
             for cfg in configurations(N, quick=quick):
                 if progress:

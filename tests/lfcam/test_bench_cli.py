@@ -59,3 +59,23 @@ def test_stability_flag_says_clearly_when_the_sweeps_are_missing(tmp_path, capsy
     monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "recon.stability" else real(name, *a))
     assert main(["bench", "--stability", *TINY, "--out", str(tmp_path / "s")]) == 2
     assert "not part of this build" in capsys.readouterr().err
+
+
+def test_bench_renders_its_shots_through_learned_optics(tmp_path, capsys):
+    from optics.learned import LearnedOptics
+    from recon.models import save_model
+    from recon.unrolled import ModelConfig, UnrolledHQS
+
+    model = UnrolledHQS(ModelConfig(iterations=2, features=8))
+    model.optics = LearnedOptics("pinhole", seed=1)
+    save_model(tmp_path / "learned", model, {"optics": model.optics.to_json(), "n_shots": [1]})
+    m = str(tmp_path / "learned.safetensors")
+    runs = []
+    for extra in ([], ["--optics", m]):
+        out = tmp_path / f"b{len(runs)}"
+        assert main(["bench", "dead-leaves:2", *TINY, "--methods", "min-norm", *extra, "--out", str(out)]) == 0
+        runs.append(float(bench.read_csv(out / "bench.csv")[0]["psnr"]))
+    assert "shots through the learned optics" in capsys.readouterr().out
+    assert runs[0] != runs[1]                                    # other shots, another min-norm result
+    assert main(["bench", *TINY, "--optics", m, "--save-front", "--out", str(tmp_path / "c")]) == 2
+    assert "--save-front" in capsys.readouterr().err

@@ -87,6 +87,22 @@ def test_simulated_shots_equal_what_lfcam_simulate_and_reconstruct_read(scene, t
     np.testing.assert_allclose(dense, psi, rtol=1e-5, atol=1e-6)
 
 
+def test_shots_through_learned_optics_equal_what_lfcam_simulate_optics_gives(scene, tmp_path):
+    from optics.learned import LearnedOptics
+    from recon.pipeline import load_inputs
+    from recon.simulate import simulate
+
+    lf = scene[0]
+    optics = LearnedOptics("pinhole", seed=2)
+    shots, psi = bench.simulate_shots(lf, 2, seed=4, optics=optics)
+    simulate(lf, tmp_path / "s", 2, seed=4, optics=optics)
+    inp = load_inputs(tmp_path / "s", tmp_path / "s" / "truth" / "calibration.npz")
+    np.testing.assert_allclose(inp.shots, shots, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(inp.psi, psi, rtol=1e-5, atol=1e-6)
+    assert (psi > 0).mean() > 0.99                           # not one-hot: the learned CFA passes every colour
+    assert not np.allclose(psi, bench.simulate_shots(lf, 2, seed=4)[1])
+
+
 class _Oracle:
     """Returns the truth plus a constant: a reconstruction of known PSNR."""
     margin = 0
