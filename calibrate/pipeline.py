@@ -1,7 +1,7 @@
 """Calibration end to end: session → :class:`lfio.calibration.Calibration` (+ a summary for the report).
 
-:func:`calibrate` runs named stages, each timed by :func:`stage` (seconds in ``meta["timings"]`` and in
-the log):
+:func:`calibrate` runs named stages, each timed by :func:`stage` (wall seconds in ``meta["timings"]`` and in
+the log, process CPU seconds in ``meta["timings_cpu"]``):
 
 1. :func:`dark_and_flat` — master dark, hot pixels, flat field, dead and saturated pixels;
 2. :func:`point_frames` — point-source frames normalised and averaged over repeats, CFA crosstalk;
@@ -48,15 +48,27 @@ class Summary:
     hot: np.ndarray | None = None
 
 
+class Timings(dict):
+    """``{stage + "_s": wall seconds}``, with the same stages' process CPU seconds in ``cpu`` (all threads; on a
+    busy machine wall ≫ CPU)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.cpu: dict[str, float] = {}
+
+
 @contextmanager
 def stage(name: str, timings: dict[str, float], log: Log) -> Iterator[None]:
-    """Time the block as stage ``name``: seconds into ``timings[name + "_s"]`` and one log line."""
-    t = time.perf_counter()
+    """Time the block as stage ``name``: seconds into ``timings[name + "_s"]`` (and CPU seconds into
+    ``timings.cpu`` for :class:`Timings`) and one log line."""
+    t, c = time.perf_counter(), time.process_time()
     try:
         yield
     finally:
         dt = time.perf_counter() - t
         timings[f"{name}_s"] = dt
+        if isinstance(timings, Timings):
+            timings.cpu[f"{name}_s"] = time.process_time() - c
         log(f"  {name.replace('_', ' ')}: {dt:.1f} s")
 
 
@@ -317,8 +329,8 @@ def calibrate(path: str | Path | Session, model: str = "auto", log: Log = print,
         raise CalibrationError(f"unknown model {model!r}; expected one of {', '.join(MODELS)}")
     from optics.cfa import describe, make
 
-    t0 = time.perf_counter()
-    tm: dict[str, float] = {}
+    t0, c0 = time.perf_counter(), time.process_time()
+    tm = Timings()
     session = path if isinstance(path, Session) else Session.open(path)
     cs = CalibrationSession(session)
     H, W = cs.shape
@@ -360,7 +372,9 @@ def calibrate(path: str | Path | Session, model: str = "auto", log: Log = print,
     cal = Calibration(psi=fm.psi.astype(np.float32), dark=dk.astype(np.float32), flat=fm.flat_resp,
                       bad_pixels=pts.bad, meta=meta, psi_std=fm.psi_std.astype(np.float32))
     tm["total_s"] = time.perf_counter() - t0
+    tm.cpu["total_s"] = time.process_time() - c0
     meta["timings"] = {k: round(v, 3) for k, v in tm.items()}
+    meta["timings_cpu"] = {k: round(v, 3) for k, v in tm.cpu.items()}
     log(f"  total: {tm['total_s']:.1f} s")
     summary = Summary(model=model_used, selection=selection, gains=g, repeatability=rep, timings=tm,
                       warnings=warnings, psi_pp=gn.psi_pp, par=fm.par, flat_measured=df.ff.per_shot, dead=df.ff.dead,

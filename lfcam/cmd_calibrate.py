@@ -7,7 +7,8 @@ The session comes from 'lfcam capture --plan calibration' (darks, flat fields an
 shots at every stage position). The calibration file holds ψ [N, U, V, H, W, 3] per second of
 exposure at gain 1 with its uncertainty, the dark, the sensor response, bad pixels and, in meta, the
 model, geometry, LED gains and residuals; CAL_report.png (beside CAL.npz, under its name, unless
---report) shows whether it can be trusted. The time of each stage is printed at the end. --check exits 1 when the mask seems to have moved.
+--report) shows whether it can be trusted. The time of each stage (wall and CPU) is printed at the end.
+--check exits 1 when the mask seems to have moved.
 See docs/calibration.md.
 """
 from __future__ import annotations
@@ -60,7 +61,7 @@ def run(a: argparse.Namespace) -> int:
     from lfcam.fmt import num
     from lfcam.stages import Stages
 
-    stages = Stages()
+    stages = Stages(cpu=True)
     with stages("imports"):
         from lfio.calibration import load, save
         from lfio.session import Session
@@ -130,15 +131,17 @@ def run(a: argparse.Namespace) -> int:
     with stages("open session"):
         session = Session.open(a.session, verify=not a.no_verify)
     torch.set_num_threads(a.threads)
-    t = time.perf_counter()
+    t, c = time.perf_counter(), time.process_time()
     try:
         cal, summary = calibrate(session, model=a.model, log=log_and_advance, kinds=kinds)
     finally:
         bar.close()
-    inner = {k[:-2].replace("_", " "): v for k, v in summary.timings.items() if k.endswith("_s") and k != "total_s"}
+    inner = {k: v for k, v in summary.timings.items() if k.endswith("_s") and k != "total_s"}
+    cpu = getattr(summary.timings, "cpu", {})
     for k, v in inner.items():
-        stages.add(f"calibrate: {k}", v)
-    stages.add("calibrate: other", max(0.0, time.perf_counter() - t - sum(inner.values())))
+        stages.add(f"calibrate: {k[:-2].replace('_', ' ')}", v, cpu.get(k))
+    stages.add("calibrate: other", max(0.0, time.perf_counter() - t - sum(inner.values())),
+               max(0.0, time.process_time() - c - sum(cpu.get(k, 0.0) for k in inner)))
     with stages("write calibration"):
         save(out, cal)
     with stages("write report"):

@@ -41,17 +41,30 @@ def test_auto_picks_per_pixel_for_per_pixel_defects(tmp_path):
 
 
 def test_cli_calibrate_and_check(pinhole_bench, tmp_path, capsys):
+    import torch
+
     from lfcam.cli import main
     from lfio.calibration import load
 
     out = tmp_path / "cal.npz"
-    assert main(["calibrate", str(pinhole_bench["cal"]), "--model", "per-pixel", "--out", str(out), "--quiet"]) == 0
+    threads = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        assert main(["calibrate", str(pinhole_bench["cal"]), "--model", "per-pixel", "--out", str(out), "--quiet",
+                     "--threads", "1"]) == 0
+        assert torch.get_num_threads() == 1                                  # --threads, not torch's default
+    finally:
+        torch.set_num_threads(threads)
     cal = load(out)
     assert cal.meta["model"]["kind"] == "per-pixel" and cal.meta["exposure"] == 1.0
     assert (tmp_path / "cal_report.png").stat().st_size > 10_000           # beside --out, under its stem
     assert not (tmp_path / "calibration_report.png").exists()
     printed = capsys.readouterr().out
     assert "time per stage:" in printed and "calibrate: points" in printed and "write report" in printed
+    table = printed.split("time per stage:")[1].strip().splitlines()
+    assert [line.split()[0] for line in table][::len(table) - 1] == ["start-up", "total"]
+    assert all(line.endswith(" s CPU") for line in table)                   # wall and CPU seconds per stage
+    assert "calibrate: crop fit" in printed and set(cal.meta["timings_cpu"]) == set(cal.meta["timings"])
     truth = pinhole_bench["truth"]
     assert rel_err(cal.psi, truth, cal.bad_pixels | truth.bad_pixels) < 0.04
     assert main(["calibrate", "--check", str(out), str(pinhole_bench["shots"])]) == 0
