@@ -19,6 +19,8 @@ Examples:
   lfcam capture --camera sim --stage sim --light sim --plan calibration --shots 3 --out cal1 --truth cal1/truth
   lfcam capture --camera tethered:/data/tether --stage serial:/dev/ttyUSB0 --light none --plan shots --out s2
   lfcam capture ... --out s1 --resume     (continue an interrupted session)
+  lfcam capture --camera sim --stage sim --light sim --plan calibration --shots 3 --optics MODEL --out cal2
+                                          (the bench with a model's learned CFA and mask, docs/learned-optics.md)
 """
 from __future__ import annotations
 

@@ -14,6 +14,12 @@
    the truth and of each method, error maps, per-view PSNR, the calibration verdict and residuals,
    the time of each stage, the speed-accuracy chart, and what the numbers mean.
 
+With --optics MODEL (a model trained with learned optics, ``data.optics = "learned"``) the bench's
+CFA is the model's learned 4×4 tile and its mask the instance of the model's mask distribution that
+``lfcam export-optics`` writes (seed --optics-seed): capture, calibrate and reconstruct run on those
+optics, cf-hqs reconstructs with MODEL's network from the calibrated ψ, and the report says which
+optics were used. The speed-accuracy bench (5) then renders its shots through the same optics.
+
 Everything goes under --out (default demo_out/); the printed table is also in summary.json.
 """
 from __future__ import annotations
@@ -50,6 +56,12 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--bench-size", type=_size_text, default=BENCH_SIZE,
                    help=f"HxW centre crop the speed-accuracy bench runs on (default {BENCH_SIZE})")
     p.add_argument("--no-bench", action="store_true", help="skip the speed-accuracy bench (no chart in the report)")
+    p.add_argument("--optics", metavar="MODEL", default=None,
+                   help="run the bench with MODEL's learned optics (its 4x4 CFA and a mask instance of its mask "
+                        "distribution, as lfcam export-optics writes them) instead of RGGB Bayer and a U(0, 1) mask; "
+                        "cf-hqs then reconstructs with MODEL's network from the calibrated psi")
+    p.add_argument("--optics-seed", type=sc.seed(), default=0, metavar="S",
+                   help="seed of the learned mask instance (default 0, export-optics' default)")
 
 
 def _size_text(text: str) -> str:
@@ -65,11 +77,12 @@ def _step(title: str):
 def run(a: argparse.Namespace) -> int:
     from lfio.atomic import output_dir
 
+    optics = _optics(a)          # a model without learned optics is refused before anything is written
     with output_dir(a.out, a.overwrite) as out:     # an old --out stays whole until the new one is
-        return _run(a, out)
+        return _run(a, out, optics)
 
 
-def _run(a: argparse.Namespace, out: Path) -> int:
+def _run(a: argparse.Namespace, out: Path, optics: dict | None = None) -> int:
     from lfcam.cli import main as lfcam
     from lfcam.errors import UserError
     from recon.methods import make_method
@@ -77,6 +90,9 @@ def _run(a: argparse.Namespace, out: Path) -> int:
     size = a.size or DEFAULT_SIZES[a.scene]
     common = ["--camera", "sim", "--stage", "sim", "--light", "sim", "--shots", str(a.shots),
               "--size", size, "--seed", str(a.seed), "--no-progress"]
+    if optics is not None:
+        common += ["--optics", str(a.optics), "--optics-seed", str(a.optics_seed)]
+        print(f"learned optics of {a.optics}: {optics['cfa']}, mask instance seed {a.optics_seed}")
     scene_args = []
     if a.scene == "sample":
         scene_args = ["--scene", str(_sample_scene(out / "scene" / "begonia_sample.npz", size))]
@@ -104,8 +120,10 @@ def _run(a: argparse.Namespace, out: Path) -> int:
     rows = []
     first = True
     for method in a.methods.split(","):
+        # with learned optics the network is the optics model's own (it only sees the calibrated ψ)
+        model = ["--model", str(a.optics)] if optics is not None and method == "cf-hqs" else []
         try:
-            make_method(method, a.shots)
+            make_method(method, a.shots, *(model[1:]))
         except ModelError as e:
             print(f"\n(skipping {method}: {e})")
             continue
@@ -117,28 +135,52 @@ def _run(a: argparse.Namespace, out: Path) -> int:
             dest = out / "recon" / f"{method}-{psi_name}"
             t = _step(f"4. reconstruct with {method}, {psi_name} psi")
             if lfcam(["reconstruct", str(out / "shots_session"), "--calibration", str(cal_path),
-                      "--method", method, "--out", str(dest)]) != 0:
+                      "--method", method, *model, "--out", str(dest)]) != 0:
                 raise UserError(f"reconstruction with {method} failed")
             elapsed = time.perf_counter() - t
             timings[f"reconstruct {method} ({psi_name} psi)"] = elapsed
             res = _evaluate(dest / "lightfield.npz", truth_lf)
-            rows.append({"method": method, "psi": psi_name, "seconds": round(elapsed, 2), **res})
+            rows.append({"method": method, "psi": psi_name, "seconds": round(elapsed, 2), **res,
+                         **({"model": str(a.optics)} if model else {})})
     _summary_picture(out, rows, truth_lf)
     bench_results = None
     if not a.no_bench:
         t = _step(f"5. quick speed-accuracy bench, N = {a.shots}, {a.bench_size} crop")
-        bench_results = _quick_bench(out / "bench", truth_lf, a.shots, a.bench_size, a.scene)
+        bench_results = _quick_bench(out / "bench", truth_lf, a.shots, a.bench_size, a.scene, a.optics)
         timings["speed-accuracy bench"] = time.perf_counter() - t
-    (out / "summary.json").write_text(json.dumps({"timings": timings, "results": rows}, indent=2))
+    (out / "summary.json").write_text(json.dumps({"timings": timings, "results": rows,
+                                                  **({} if optics is None else {"optics": optics})}, indent=2))
     _step("6. report")
-    _report(out, a, size, rows, truth_lf, cal, timings, bench_results)
+    _report(out, a, size, rows, truth_lf, cal, timings, bench_results, optics)
     print("\n== summary (PSNR against the true scene)")
     print(f"{'method':<10} {'psi':<11} {'PSNR':>8} {'SSIM':>7} {'EPI-SSIM':>9} {'time':>7}")
     for r in rows:
         print(f"{r['method']:<10} {r['psi']:<11} {r['psnr']:>6.2f}dB {r['ssim']:>7.4f} {r['epi_ssim']:>9.4f} {r['seconds']:>6.1f}s")
+    if optics is not None:
+        print(f"optics: learned, {a.optics} (sha256 {optics['sha256'][:12]}...), mask seed {a.optics_seed}")
     print(f"\nwrote {a.out}/ (sessions, calibration.npz, calibration_report.png, recon/*/preview.png, summary.png, "
           f"bench/)\nopen {a.out}/report.html in a browser")
     return 0
+
+
+def _optics(a) -> dict | None:
+    """What the report and summary.json say of --optics: the model, its sha256, the CFA and the mask seed
+    (a model without learned optics is one line)."""
+    if not a.optics:
+        return None
+    from lfcam.errors import UserError
+    from lfio.session import sha256_file
+    from optics.cfa import describe, periodic_spec
+    from recon.models import ModelError, load_optics, resolve
+
+    try:
+        optics = load_optics(a.optics)
+        digest = sha256_file(resolve(a.optics))
+    except ModelError as e:
+        raise UserError(str(e)) from None
+    t = optics.transmittance()
+    return {"model": str(a.optics), "sha256": digest, "mask_seed": a.optics_seed, "ccm_trained": optics.ccm,
+            "cfa": describe(periodic_spec(optics.cfa.tile)), "mean_transmittance": round(t["device"], 4)}
 
 
 def _sample_scene(path: Path, size: str) -> Path:
@@ -156,9 +198,10 @@ def _sample_scene(path: Path, size: str) -> Path:
     return path
 
 
-def _quick_bench(dest: Path, truth_path: Path, n_shots: int, size: str, scene: str):
+def _quick_bench(dest: Path, truth_path: Path, n_shots: int, size: str, scene: str, optics_model=None):
     """``lfcam bench --quick`` for N on a centre crop of the demo's true scene: results, and
-    dest/bench.csv and dest/speed_accuracy.png."""
+    dest/bench.csv and dest/speed_accuracy.png. ``optics_model``: render the shots through that
+    model's learned optics (``lfcam bench --optics``)."""
     import numpy as np
     import torch
 
@@ -172,7 +215,11 @@ def _quick_bench(dest: Path, truth_path: Path, n_shots: int, size: str, scene: s
     y, x = (H - h) // 2, (W - w) // 2
     lf = np.ascontiguousarray(lf[:, :, y:y + h, x:x + w])
     name = "demo scene (Begonia sample)" if scene == "sample" else "demo scene (dead leaves)"
-    results = bench.run_bench([(name, lf)], [n_shots], quick=True, threads=torch.get_num_threads())
+    optics = None
+    if optics_model:
+        from recon.models import load_optics
+        optics = load_optics(optics_model)
+    results = bench.run_bench([(name, lf)], [n_shots], quick=True, threads=torch.get_num_threads(), optics=optics)
     dest.mkdir(parents=True, exist_ok=True)
     bench.write_csv(results, dest / "bench.csv")
     bench.plot_speed_accuracy(results, dest / "speed_accuracy.png")
@@ -181,7 +228,7 @@ def _quick_bench(dest: Path, truth_path: Path, n_shots: int, size: str, scene: s
 
 
 def _report(out: Path, a, size: str, rows: list[dict], truth_path: Path, cal: Path, timings: dict,
-            bench_results) -> None:
+            bench_results, optics: dict | None = None) -> None:
     from lfcam import report
     from lfio import calibration as calib_io
     from lfio.lightfield import load_npz
@@ -190,8 +237,14 @@ def _report(out: Path, a, size: str, rows: list[dict], truth_path: Path, cal: Pa
     recons = [(r, load_npz(out / "recon" / f"{r['method']}-{r['psi']}" / "lightfield.npz")[0]) for r in rows]
     scene = ("a crop of the real light field Begonia (scenes/data/README.md)" if a.scene == "sample"
              else f"a dead-leaves scene (seed {a.seed})")
-    intro = (f"lfcam simulated a camera with a colour-coded mask on a moving stage ({size} px sensor, RGGB Bayer "
-             f"filter, 5×5 views). It captured a calibration session and calibrated the optical modulation ψ from "
+    if optics is None:
+        hw = "RGGB Bayer filter, a mask of U(0, 1) transmittances"
+    else:
+        hw = (f"the learned optics of {optics['model']} (sha256 {optics['sha256'][:12]}…): its {optics['cfa']} "
+              f"colour filter and the instance of its learned mask distribution of seed {optics['mask_seed']}, "
+              f"as lfcam export-optics writes them for a lab to order; cf-hqs reconstructs with that model's network")
+    intro = (f"lfcam simulated a camera with a colour-coded mask on a moving stage ({size} px sensor, "
+             f"{report.esc(hw)}, 5×5 views). It captured a calibration session and calibrated the optical modulation ψ from "
              f"it, then captured N = {a.shots} monochrome shot(s) of {report.esc(scene)}, and reconstructed the 5×5-view "
              f"colour light field with each method, from the calibrated ψ (and, for the first method, from the "
              f"bench's true ψ). Every figure below is measured against the true scene.")
@@ -201,8 +254,11 @@ def _report(out: Path, a, size: str, rows: list[dict], truth_path: Path, cal: Pa
         timings=timings, bench_results=bench_results,
         bench_chart=out / "bench" / "speed_accuracy.png" if bench_results else None,
         bench_note=f"lfcam bench --quick on the central {a.bench_size} px of the same scene, N = {a.shots}, "
-                   f"noiseless shots of independent ψ (the training model); times scaled to a 376×541 px light field.")
-    report.write_page(out / "report.html", f"lfcam demo: {a.scene}, N = {a.shots}", body)
+                   f"noiseless shots of independent ψ (the training model"
+                   f"{'' if optics is None else ', drawn from the learned optics'}); times scaled to a 376×541 px "
+                   f"light field.")
+    title = f"lfcam demo: {a.scene}, N = {a.shots}" + ("" if optics is None else ", learned optics")
+    report.write_page(out / "report.html", title, body)
 
 
 def _evaluate(recon_path: Path, truth_path: Path) -> dict:

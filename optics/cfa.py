@@ -12,7 +12,12 @@ session alone, as it knows a Bayer phase.
 """
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Any
+
 import torch
+
+if TYPE_CHECKING:
+    import numpy as np
 
 from optics.names import BAYER_PHASES  # noqa: F401  (defined without torch for the CLI)
 
@@ -60,7 +65,7 @@ def _decimal(v: float) -> str:
     return text or "0"
 
 
-def periodic_spec(tile) -> str:
+def periodic_spec(tile: "torch.Tensor | np.ndarray | list[Any]") -> str:
     """The spec ``periodic:KxK:…`` of a ``[K, K, 3]`` tile (a tensor or array), rounded to 6 decimals and
     clamped onto [0, 1]: :func:`make` of it is the tile to within 5e-7."""
     t = torch.as_tensor(tile, dtype=torch.float64).detach().cpu()
@@ -118,7 +123,7 @@ def period(spec: str) -> int:
     return int(tile(spec).shape[0])
 
 
-def period_of(cfa) -> int:
+def period_of(cfa: "torch.Tensor | np.ndarray") -> int:
     """The smallest k ≤ ``MAX_PERIOD`` with ``cfa [H, W, 3]`` (array or tensor) k-periodic along both axes:
     1 mono, 2 Bayer, 4 the learned tile (``MAX_PERIOD`` if none is)."""
     import numpy as np

@@ -172,7 +172,7 @@ class LearnedOptics(nn.Module):
         [0, 1] and quantised to 16 bits, exactly the values ``lfcam export-optics`` writes (PNG value / 65535)
         for a mask of this shape and seed, so a bench that renders it sees the mask a lab would order."""
         with torch.no_grad():
-            m = self.draw_mask(tuple(mask_shape), torch.Generator().manual_seed(seed)).double().clamp(0, 1)
+            m = self.draw_mask(mask_shape, torch.Generator().manual_seed(seed)).double().clamp(0, 1)
         return (torch.round(m * 65535) / 65535).float()
 
     def psi(self, n_shots: int, views: tuple[int, int], shape: tuple[int, int],

@@ -28,8 +28,8 @@ def simulate(lf: np.ndarray, out: str | Path, n_shots: int, ccm: str = "independ
 
     ``progress(step)``, if given, is called as each of ``SIMULATE_STEPS`` begins. ``optics``: learned
     optics (:class:`optics.learned.LearnedOptics`) to render through instead of ``ccm`` and ``cfa``;
-    their CFA is then part of ψ, and the session's sensor is written as ``mono`` (its format names
-    only Bayer phases and mono), with the learned optics in the plan and the calibration's meta."""
+    the session's sensor and the calibration name their CFA by its spec ``periodic:4x4:…``
+    (:func:`optics.cfa.periodic_spec`), with the learned optics in the plan and the calibration's meta."""
     progress = progress or (lambda step: None)
     progress("render shots")
     check_lf(lf)
@@ -41,7 +41,7 @@ def simulate(lf: np.ndarray, out: str | Path, n_shots: int, ccm: str = "independ
     else:
         with torch.no_grad():
             psi = optics.psi(n_shots, (U, V), (H, W), g).float()
-        ccm, cfa = optics.ccm, "mono"
+        ccm, cfa = optics.ccm, cfa_mod.periodic_spec(optics.cfa.tile)
         params = {"model": ccm, "n_shots": n_shots, "learned_optics": optics.to_json(),
                   "learned_cfa_tile": optics.cfa.tile.detach().tolist(),
                   **({} if ccm == "independent" else {"geometry": optics.geometry(n_shots).to_json()})}

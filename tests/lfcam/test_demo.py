@@ -58,3 +58,35 @@ def test_demo_writes_a_self_contained_report(demo_out):
 
 def test_demo_report_renders_whole_in_a_browser(demo_out, images_loaded):
     assert images_loaded(demo_out / "report.html") == (6, 6)
+
+
+def test_demo_with_learned_optics_says_which_in_the_report_and_summary(tmp_path, demo_out):
+    from optics.learned import LearnedOptics
+    from recon.models import save_model
+    from recon.unrolled import ModelConfig, UnrolledHQS
+
+    model = UnrolledHQS(ModelConfig(iterations=2, features=8))
+    model.optics = LearnedOptics("interpolated", seed=1)
+    save_model(tmp_path / "learned", model, {"optics": model.optics.to_json(), "n_shots": [3]})
+    a = argparse.Namespace(scene="dead-leaves", seed=1, shots=3, bench_size="16x20",
+                           optics=str(tmp_path / "learned.safetensors"), optics_seed=4)
+    optics = cmd_demo._optics(a)
+    assert optics["mask_seed"] == 4 and len(optics["sha256"]) == 64 and optics["cfa"].startswith("periodic 4x4")
+    rows = [{"method": "min-norm", "psi": "calibrated", "psnr": 15.0, "ssim": 0.5, "epi_ssim": 0.4, "seconds": 1.0}]
+    cmd_demo._report(demo_out, a, "16x20", rows, demo_out / "truth_shots" / "truth" / "lightfield.npz",
+                     demo_out / "truth_shots" / "truth" / "calibration.npz", {"capture": 1.0}, None, optics)
+    html = (demo_out / "report.html").read_text(encoding="utf-8")
+    assert "learned optics of" in html and optics["sha256"][:12] in html and "RGGB" not in html
+    assert "seed 4" in html and "learned optics</title>" in html
+    assert cmd_demo._optics(argparse.Namespace(optics=None)) is None
+
+
+def test_demo_optics_of_a_model_without_them_is_one_line(tmp_path, capsys):
+    from recon.models import save_model
+    from recon.unrolled import ModelConfig, UnrolledHQS
+
+    save_model(tmp_path / "plain", UnrolledHQS(ModelConfig(iterations=2, features=8)))
+    assert main(["demo", "--optics", str(tmp_path / "plain.safetensors"), "--out", str(tmp_path / "d")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "fixed optics" in err and len(err.splitlines()) == 1
+    assert not (tmp_path / "d").exists()

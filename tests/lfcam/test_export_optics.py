@@ -64,5 +64,8 @@ def test_simulate_renders_shots_through_the_learned_optics(tmp_path, learned_mod
         psi = optics.psi(2, (3, 3), (16, 16), torch.Generator().manual_seed(5)).numpy()
     assert np.allclose(cal.psi, psi * modulation.aperture_fraction((3, 3)), atol=1e-6)
     assert cal.meta["model"]["learned_optics"] == optics.to_json()
-    # the learned CFA is in ψ: its transmittance is not Bayer's one-hot
+    # the learned CFA is in ψ: its transmittance is not Bayer's one-hot; the session and calibration name it
     assert float((cal.psi.sum(axis=(0, 1, 2)) > 0).mean()) == 1.0
+    from lfio.session import Session
+    from optics.cfa import periodic_spec
+    assert Session.open(out).sensor.cfa == cal.cfa == periodic_spec(optics.cfa.tile)
