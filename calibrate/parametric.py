@@ -159,7 +159,9 @@ class _Op:
         sBy, sBx = mats_n.y.par, mats_n.x.par
         U, V = self.views
         Hm, Wm, L = m.shape
-        out = []
+        _ = self.gather_bayer
+        out = torch.empty(int(sum(self._bayer_sizes)))
+        pos = 0
         for a in (0, 1):
             cols = [int(self.tile_c[a, 0]), int(self.tile_c[a, 1])]
             uc = sorted(set(cols))
@@ -168,8 +170,10 @@ class _Op:
             t = t.reshape(U * self.Hp[a], Wm, len(uc)).permute(1, 2, 0)                       # [Wm, c, U·H_a]
             for b in (0, 1):
                 tb = t[:, uc.index(cols[b])].contiguous()                                      # [Wm, U·H_a]
-                out.append((sBx[b] @ tb).reshape(-1))                                          # [V·W_b · U·H_a]
-        return torch.cat(out)
+                n = V * self.Wp[b] * U * self.Hp[a]
+                torch.mm(sBx[b], tb, out=out[pos:pos + n].view(V * self.Wp[b], U * self.Hp[a]))
+                pos += n
+        return out
 
     def _adjoint_bayer(self, z: torch.Tensor, mats_n: "_ShotMats", acc: torch.Tensor) -> None:
         """Transpose of :meth:`_forward_bayer`, accumulated into ``acc [Hm, Wm, 3]``."""
@@ -202,21 +206,30 @@ class _Op:
         t = t.reshape(U * H, Wm, L).permute(1, 0, 2).reshape(Wm, U * H * L)     # [Wm, U·H·3]
         return torch.sparse.mm(Bx, t)                                            # [V·W, U·H·3]
 
-    def forward_shot(self, m: torch.Tensor, mats_n, scale: torch.Tensor | None) -> torch.Tensor:
-        """``[U, V, K]``: scale · CFA · (B m) at the selected entries for one shot."""
+    def forward_shot(self, m: torch.Tensor, mats_n, scale: torch.Tensor | None, out: torch.Tensor | None = None,
+                     factor: torch.Tensor | None = None) -> torch.Tensor:
+        """``[U, V, K]``: scale · CFA · (B m) at the selected entries for one shot (into ``out`` when given;
+        ``factor``: :meth:`_factor` of ``scale``, when the caller has it)."""
         U, V = self.views
         if self.bayer:
-            z = self._forward_bayer(m, mats_n)
-            return torch.index_select(z, 0, self.gather_bayer).reshape(U, V, self.K) * self._factor(scale)
-        z = self._stacked(m, mats_n).reshape(-1)
-        return torch.index_select(z, 0, self.gather).reshape(U, V, self.K) * self._factor(scale)
+            z = torch.index_select(self._forward_bayer(m, mats_n), 0, self.gather_bayer)
+        else:
+            z = torch.index_select(self._stacked(m, mats_n).reshape(-1), 0, self.gather)
+        f = self._factor(scale) if factor is None else factor
+        return torch.mul(z.reshape(U, V, self.K), f, out=out) if out is not None else z.reshape(U, V, self.K) * f
 
     def _factor(self, scale):
         """CFA × scale; ``scale`` is None, per entry ``[K]`` or per view and entry ``[U, V, K]``."""
         return self.cfa_val if scale is None else self.cfa_val * scale
 
     def forward(self, m, mats, scale=None) -> torch.Tensor:
-        return torch.stack([self.forward_shot(m, mats[n], scale) for n in sorted(mats)])
+        """``[N, U, V, K]``: :meth:`forward_shot` of every shot in ``mats``."""
+        U, V = self.views
+        out = torch.empty(len(mats), U, V, self.K)
+        f = self._factor(scale)
+        for i, n in enumerate(sorted(mats)):
+            self.forward_shot(m, mats[n], scale, out=out[i], factor=f)
+        return out
 
     def adjoint(self, res: torch.Tensor, mats, scale: torch.Tensor | None) -> torch.Tensor:
         """Transpose of :meth:`forward`: ``[N, U, V, K] → [Hm, Wm, 3]``."""
@@ -227,10 +240,10 @@ class _Op:
         if self.bayer:
             acc = torch.zeros(Hm, Wm, 3)
             _ = self.gather_bayer
-            zero = torch.zeros(1)
+            buf = torch.zeros(U * V * self.K + 1)              # the entries, then a zero for the empty slots
             for i, n in enumerate(sorted(mats)):
-                z = torch.index_select(torch.cat([(res[i] * f).reshape(-1), zero]), 0, self._scatter_b)
-                self._adjoint_bayer(z, mats[n], acc)
+                torch.mul(res[i], f, out=buf[:-1].view(U, V, self.K))
+                self._adjoint_bayer(torch.index_select(buf, 0, self._scatter_b), mats[n], acc)
             return acc
         acc = torch.zeros(Hm, Wm * 3)
         for i, n in enumerate(sorted(mats)):
@@ -825,7 +838,7 @@ def crop_box(shape: tuple[int, int], size: tuple[int, int] = (96, 128)) -> tuple
 def fit(psi: np.ndarray, good: np.ndarray, cfa: np.ndarray, kinds=("pinhole", "interpolated"),
         init: om.MaskGeometry | None = None, reg_info: dict | None = None, outer: int = 6,
         log=None, warm: ParametricModel | None = None, fit_gains: bool = False,
-        polish: int = 2) -> tuple[ParametricModel, dict[str, float], ParametricFitter]:
+        polish: int = 2, screen: int = 1) -> tuple[ParametricModel, dict[str, float], ParametricFitter]:
     """Fit every kind in ``kinds`` (geometry by registration + LM, mask, response, optionally the LED
     gains); the best one by residual wins."""
     log = log or (lambda *a: None)
@@ -841,7 +854,7 @@ def fit(psi: np.ndarray, good: np.ndarray, cfa: np.ndarray, kinds=("pinhole", "i
                 f"(at least 64x64 pixels)")
     best, scores, best_f = None, {}, None
     # with several kinds, a short fit of each (``screen`` geometry steps) picks the kind; the winner goes on
-    screen = outer if len(kinds) == 1 else min(1, outer)
+    screen = outer if len(kinds) == 1 else min(screen, outer)
     for kind in kinds:
         f = ParametricFitter(psi, good, cfa, kind=kind, log=log, fit_gains=fit_gains)
         if warm is not None and warm.kind == kind:
