@@ -7,7 +7,8 @@ labelled, with the PSNR when a ground truth is known). Prints the time taken per
 the start of the process to the last file written. The default method is CF-HQS; its model is
 chosen from N, the calibration's ψ family and the predicted noise (recon.domain: a model adapted
 to this calibration, the noiseless model only for noiseless shots of its family, else the robust
-one), and stderr says which and why; min-norm and hqs-tv need no weights.
+one; hqs-tv instead where the shots do not fit the calibration or are noisier than the learned
+models survive), and stderr says which and why; min-norm and hqs-tv need no weights.
 
     lfcam reconstruct s1 --calibration cal.npz --out r1
     lfcam reconstruct s1 --calibration cal.npz --format h5 --out r1     (OUT/lightfield.h5, dataset LF)
@@ -27,7 +28,7 @@ HELP = "reconstruct a light field from a session and a calibration"
 
 
 def configure(p: argparse.ArgumentParser) -> None:
-    from recon.names import DEFAULT_ENGINE, ENGINES, ENSEMBLE_SIZES, METHODS
+    from recon.names import ENSEMBLE_SIZES, METHODS
 
     p.add_argument("session", help="session directory (from lfcam capture or lfcam simulate)")
     p.add_argument("--calibration", required=True, metavar="CAL", help="calibration file (.npz)")
@@ -37,7 +38,9 @@ def configure(p: argparse.ArgumentParser) -> None:
                         "given (with a warning when the shots are outside its domain). Default: chosen "
                         "from N, the calibration's psi family and noise: a model adapted to this "
                         "calibration (lfcam adapt) if found, the noiseless model only for noiseless shots "
-                        "of its psi family, else the robust model; stderr says which and why")
+                        "of its psi family, else the robust model; hqs-tv instead where the shots do not fit "
+                        "the calibration or are noisier than the learned models survive; stderr says which "
+                        "and why")
     p.add_argument("--self-ensemble", type=int, choices=ENSEMBLE_SIZES,
                    metavar="{" + ",".join(map(str, ENSEMBLE_SIZES)) + "}",
                    help="average cf-hqs/ss-hqs over this many flips/transposes of the problem: better "
@@ -59,11 +62,6 @@ def configure(p: argparse.ArgumentParser) -> None:
                         "~/.cache/lfcam/bench.json if present, else the shipped front, its times scaled by a "
                         "short timing probe here)")
     p.add_argument("--device", default="cpu", type=sc.device, help="cpu, cuda or cuda:N (default cpu)")
-    p.add_argument("--engine", default=DEFAULT_ENGINE, choices=ENGINES,
-                   help="how cf-hqs/ss-hqs run the prior's convolutions: channels-last (NHWC feature maps, "
-                        "the fastest measured on the CPU, docs/benchmarks.md), eager (NCHW) or auto "
-                        "(channels-last on the CPU, eager on a GPU); same results to ~1e-5 "
-                        f"(default {DEFAULT_ENGINE})")
     p.add_argument("--tile", type=sc.count(0, sc.MAX_SIDE), default=0,
                    help="tile core size in pixels, even (memory vs speed); default 0 = the whole image up to "
                         "1 Mpixel, else 512")
@@ -114,13 +112,16 @@ def _plan(a: argparse.Namespace, inputs, stages):
             raise UserError(str(e)) from None
     with stages("choose configuration"):
         try:
-            plan = budget.plan(N, U * V * H * W, a.quality, a.budget, a.front, choice.model, choice.reason)
+            plan = budget.plan(N, U * V * H * W, a.quality, a.budget, a.front, choice.model, choice.reason,
+                               method=choice.method)
         except budget.BudgetError as e:
             raise UserError(str(e)) from None
     p = plan.point
     how = f"--budget {a.budget:g} s" if a.budget is not None else f"--quality {a.quality}"
     print(f"{how}: {p.label} (method {p.method}); expected {num(p.psnr)} dB on validation ({p.scene}, N = {N}) "
           f"and {num(plan.expected_s)} s here; from {plan.source}", file=sys.stderr)
+    for w in choice.warnings:
+        print(f"warning: {w}", file=sys.stderr)
     print(f"domain check: {choice.reason}", file=sys.stderr)
     return plan
 
@@ -160,6 +161,7 @@ def run(a: argparse.Namespace) -> int:
     N = inputs.shots.shape[0]
     views = tuple(inputs.psi.shape[1:3])
     model = a.model
+    method_name, self_ensemble = a.method, a.self_ensemble
     plan = None
     if a.quality or a.budget is not None:
         plan = _plan(a, inputs, stages)
@@ -174,18 +176,17 @@ def run(a: argparse.Namespace) -> int:
             print(f"warning: {w}", file=sys.stderr)
         print(f"model: {choice.reason}", file=sys.stderr)
         model = choice.model
+        if choice.method is not None:     # no learned model is safe for these shots (recon.domain)
+            method_name, self_ensemble = choice.method, None
     with stages("load method"):
         try:
             if plan is not None:
                 from recon.budget import build
                 method = build(plan.point, N, a.device, views)
             else:
-                method = make_method(a.method, N, model, a.device, views, a.self_ensemble)
+                method = make_method(method_name, N, model, a.device, views, self_ensemble)
         except ModelError as e:
             raise UserError(str(e)) from None
-        if getattr(method, "model", None) is not None:
-            from recon.engine import prepare
-            prepare(method.model, a.engine)
     bar = tqdm(desc=f"{method.name}", unit="step" if hasattr(method, "model") else "tile", leave=False,
                disable=True if a.no_progress else None)
 

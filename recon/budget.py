@@ -239,12 +239,12 @@ class Plan:
 
 
 def plan(n_shots: int, unknowns: int, quality: str | None, budget: float | None, front_path: str | Path | None,
-         chosen: str | None, domain_reason: str, probe: bool = True) -> Plan:
+         chosen: str | None, domain_reason: str, probe: bool = True, method: str | None = None) -> Plan:
     """Choose for N = ``n_shots`` shots and ``unknowns`` = U·V·H·W: by ``quality`` or by ``budget``
     seconds, from ``front_path`` (else :func:`default_front_path` if it exists, else
     :data:`SHIPPED_FRONT` scaled by :func:`probe_factor`), among what the domain check allows
     (``chosen``: its automatic model; a path not shipped is an adapted model, standing in for
-    the robust one)."""
+    the robust one; ``method``: the only method it allows, as hqs-tv where no learned model is safe)."""
     from recon.domain import model_domain
     from recon.names import shipped_models
 
@@ -262,7 +262,10 @@ def plan(n_shots: int, unknowns: int, quality: str | None, budget: float | None,
                           f"use --method and --model instead, or lfcam bench --shots {n_shots} --save-front")
     if chosen is not None and chosen not in shipped_models():
         pts = substitute(pts, f"cf-hqs-n{n_shots}", chosen)
-    fr = front(pts, domain_filter(chosen, n_shots, lambda m: model_domain(m).noiseless))
+    allowed = domain_filter(chosen, n_shots, lambda m: model_domain(m).noiseless)
+    fr = front(pts, allowed if method is None else lambda p: p.method == method)
+    if not fr:
+        raise BudgetError(f"the front has no {method} configuration for N = {n_shots}")
     factor = 1.0
     if scaled and probe:
         factor, what = probe_factor(pts, n_shots)

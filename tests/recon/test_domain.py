@@ -101,3 +101,81 @@ def test_predicted_noise_from_a_photon_transfer_model(sessions):
     est, src = domain.predicted_noise(shots, ptc, s)
     assert src == "the calibration's photon transfer" and abs(est / sim - 1) < 0.02
     assert domain.predicted_noise(shots, {}, s)[0] is None
+
+
+# --- the misfit and noise-range rules, on in-memory cases built as the stability sweeps build them ---
+
+@pytest.fixture(scope="module")
+def begonia():
+    from recon import bench, perturb
+
+    _, lf = bench.load_scene("sample")
+    return perturb.make_scene(lf, (32, 48), "Begonia sample", margin=0)
+
+
+def _choose(scene, sweep, level, n_shots=3, ccm="independent", forced=None, safe=True):
+    """domain.choose on a recon.perturb case; the calibration meta says the sensor noise and family."""
+    from optics import noise
+    from recon import perturb
+
+    t = perturb.perturb(sweep, scene, level, perturb.ShotsConfig(n_shots=n_shots, ccm=ccm))
+    sn = noise.parse(level) if sweep == "noise" else None
+    meta = {"noise": sn.to_json() if sn else None, "model": {"ccm": t.info.get("psi_model", ccm)}}
+    return domain.choose("cf-hqs", n_shots, t.shots.numpy(), t.psi.numpy(), meta, "/nonexistent/cal.npz", None,
+                         float(t.info["training_scale"]), forced, safe=safe)
+
+
+def test_ordinary_shots_keep_the_learned_model(begonia):
+    for level, model in (("low", "cf-hqs-n3"), ("none", "cf-hqs-n3-noiseless")):
+        c = _choose(begonia, "noise", level)
+        assert c.method is None and c.model == model and not c.warnings, c.reason
+        assert c.model == _choose(begonia, "noise", level, safe=False).model
+        assert c.facts["misfit_ratio"] < domain.MISFIT_RATIO / 2
+    assert abs(_choose(begonia, "noise", "low").facts["equivalent_gain"] - 1.0) < 0.05   # the Eq. 36 gain back
+
+
+def test_noise_beyond_the_models_range_goes_to_hqs_tv(begonia):
+    c = _choose(begonia, "noise", "g=0.05")
+    assert c.method == domain.HQS_TV and c.model is None, c.reason
+    assert c.reason.startswith("hqs-tv: not cf-hqs-n3 because") and "limit g = 0.17" in c.reason
+    assert abs(c.facts["equivalent_gain"] / 0.05 - 1) < 0.1 and not c.warnings
+    assert _choose(begonia, "noise", "g=0.05", safe=False).model == "cf-hqs-n3"      # before the rule
+    assert _choose(begonia, "noise", "g=0.33").model == "cf-hqs-n3"                   # inside the range
+    forced = _choose(begonia, "noise", "g=0.05", forced="cf-hqs-n3")                  # --model: used, warned
+    assert forced.model == "cf-hqs-n3" and forced.method is None
+    assert any("outside its noise range" in w for w in forced.warnings)
+
+
+def test_shots_that_do_not_fit_the_calibration_go_to_hqs_tv_with_a_warning(begonia):
+    c = _choose(begonia, "misregistration", 1.0)
+    r = c.facts["misfit_ratio"]
+    assert c.method == domain.HQS_TV and r >= domain.MISFIT_RATIO, c.reason
+    assert len(c.warnings) == 1 and "do not fit the calibration" in c.warnings[0]
+    assert f"{r:.1f}x" in c.warnings[0] and "mask registration" in c.warnings[0]
+    assert _choose(begonia, "misregistration", 0.0).model == "cf-hqs-n3-noiseless"    # the same mask, registered
+    forced = _choose(begonia, "misregistration", 1.0, forced="cf-hqs-n3")
+    assert forced.model == "cf-hqs-n3" and any("do not fit" in w for w in forced.warnings)
+
+
+def test_the_n1_noiseless_model_is_not_chosen_for_interpolated_masks(begonia):
+    c = _choose(begonia, "noise", "none", n_shots=1, ccm="interpolated")
+    assert c.model == "cf-hqs-n1" and "ψ is interpolated" in c.reason, c.reason
+    assert _choose(begonia, "noise", "none", n_shots=1, ccm="pinhole").model == "cf-hqs-n1-noiseless"
+
+
+def test_noise_limits_from_measurements_and_cards():
+    assert domain.noise_limit("cf-hqs-n3") == (domain.NOISE_LIMIT_GAIN["cf-hqs-n3"], "measured")
+    lim, why = domain.noise_limit("cf-hqs-n2")                  # trained with none and low (g = 1)
+    assert lim == pytest.approx(domain.NOISE_RANGE) and "g = 1" in why
+    assert domain.trained_gain({"noise": ["none", "low"]}) == 1.0
+    assert domain.trained_gain({"noise": "high"}) == pytest.approx(0.33)
+    assert domain.trained_gain({"psi": "camera", "camera": {"gain": [0.25, 4.0]}, "noise": "none"}) == 0.25
+    assert domain.trained_gain({"noise": "none"}) is None
+    assert domain.equivalent_gain(0.0, None, (5, 5)) == float("inf")
+
+
+def test_reconstruct_takes_hqs_tv_for_shots_beyond_the_noise_range(tmp_path, capsys):
+    s = _sim(tmp_path, "g005", "--noise", "g=0.05")
+    line, err = _recon(s, tmp_path, capsys)
+    assert line.startswith("model: hqs-tv: not cf-hqs-n3 because") and "warning" not in err
+    assert (tmp_path / "r" / "lightfield.npz").is_file()
