@@ -199,7 +199,10 @@ def led_gains(cs: CalibrationSession, pts: Points, ff: darkflat.FlatField, cf: C
         k = par_c.gains.astype(np.float64)
         n_ent = max(1, int(good[box].sum()) * N // max(1, len(cs.colours)))
         k_std = k * par_c.residual_rms / np.sqrt(n_ent)
-        g, _scale = gains_mod.scale_gains(pts.P, k, k_std, ff.per_shot, good, cs.colours)
+        # behind a non-one-hot CFA (a learned tile) every pixel's flat mixes all colours, so the flat cannot
+        # tell one colour's view ramp from another's (measured: a false −4.5 % green ramp, ψ error 1.79 % against
+        # 0.69 % without): the crop fit's relative gains keep their own ramp there
+        g, _scale = gains_mod.scale_gains(pts.P, k, k_std, ff.per_shot, good, cs.colours, ramp=pts.onehot)
     else:
         warnings.append(f"the parametric model fits the point frames poorly ({par_c.residual_rms:.1%} residual): "
                         f"LED gains from the flat field alone (ill-conditioned for smooth optics)")

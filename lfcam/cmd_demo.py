@@ -254,9 +254,9 @@ def _report(out: Path, a, size: str, rows: list[dict], truth_path: Path, cal: Pa
         timings=timings, bench_results=bench_results,
         bench_chart=out / "bench" / "speed_accuracy.png" if bench_results else None,
         bench_note=f"lfcam bench --quick on the central {a.bench_size} px of the same scene, N = {a.shots}, "
-                   f"noiseless shots of independent ψ (the training model"
-                   f"{'' if optics is None else ', drawn from the learned optics'}); times scaled to a 376×541 px "
-                   f"light field.")
+                   + ("noiseless shots of independent ψ (the training model)" if optics is None else
+                      f"noiseless shots through the learned optics (a fresh draw of their {optics['ccm_trained']} ψ)")
+                   + "; times scaled to a 376×541 px light field.")
     title = f"lfcam demo: {a.scene}, N = {a.shots}" + ("" if optics is None else ", learned optics")
     report.write_page(out / "report.html", title, body)
 

@@ -60,5 +60,7 @@ def test_interpolated_bench_with_learned_optics_is_registered_and_fitted(optics,
     # the CFA and the sensor's PRNU stay put while the mask moves: registration must not lock onto them
     assert summ.model == "parametric" and summ.par.kind == "interpolated"
     assert np.allclose(np.abs(summ.par.geometry.view_shift), 8.0, atol=0.05), reg
-    assert err < 0.012 and err < err_pp                                  # measured 0.92 % (Bayer 0.62 %)
+    # the flat mixes every colour at each pixel: no per-colour view ramp from it (0.92 % with one)
+    assert all(r == [] for r in cal.meta["led_gains"]["view_ramps"].values())
+    assert err < 0.0085 and err < err_pp                                 # measured 0.73 % (Bayer 0.62 %)
     print(f"learned-optics interpolated bench: parametric {err:.2%}, per pixel {err_pp:.2%}")
