@@ -53,7 +53,9 @@ def run(a: argparse.Namespace) -> int:
     session = Session.open(a.session)
     sensor = session.sensor
     if sensor.cfa.lower() == "mono" or len(sensor.cfa) != 4:
-        raise UserError(f"{a.session}: the sensor's CFA is {sensor.cfa!r}; a CFA DNG needs a Bayer phase such as RGGB")
+        from optics.cfa import describe
+        raise UserError(f"{a.session}: the sensor's CFA is {describe(sensor.cfa)!r}; a CFA DNG needs a Bayer phase "
+                        f"such as RGGB")
     frames = session.frames if a.role == "all" else session.by_role(a.role)
     if not frames:
         roles = sorted({f.role for f in session.frames})

@@ -12,6 +12,10 @@ name. DIR receives:
   the seed of the sample, and the sensor, views, shots and geometry it was sized for.
 
     lfcam export-optics runs/learned-n3-g033/best.safetensors --out optics-n3 --pitch-um 10
+
+``--travel-px 16`` sizes the mask for a stage travelling ±16 mask px, as the simulated bench's: the
+mask it writes for ``--sensor HxW --views U --seed S`` is the one ``lfcam capture --optics MODEL
+--optics-seed S`` renders on a bench of that size.
 """
 from __future__ import annotations
 
