@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import torch
 
-from recon import engine as engines
 from recon.baselines import HQSTV, MinNorm
 from recon.models import ModelError, default_model_name, load_model, model_card as net_card, shipped_models
 from recon.names import CLASSICAL, LEARNED, METHODS  # noqa: F401  (defined without torch for the CLI)
@@ -15,12 +14,9 @@ from recon.symmetry import check_ensemble_size
 
 
 class LearnedMethod:
-    """An unrolled network as a method; ``engine`` lays out its proximal operators (recon.engine)."""
-
-    def __init__(self, model, name: str, engine: str = engines.DEFAULT_ENGINE):
-        self.model = engines.prepare(model, engine)
+    def __init__(self, model, name: str):
+        self.model = model
         self.name = name
-        self.engine = engine
 
     @property
     def margin(self) -> int:
@@ -32,12 +28,10 @@ class LearnedMethod:
 
 
 def make_method(method: str, n_shots: int, model: str | None = None, device: str = "cpu",
-                views: tuple[int, int] = (5, 5), self_ensemble: int | None = None,
-                engine: str = engines.DEFAULT_ENGINE):
+                views: tuple[int, int] = (5, 5), self_ensemble: int | None = None):
     """Build a method; learned ones load ``model`` or the shipped model for ``n_shots``.
 
-    ``self_ensemble`` (1, 2, 4 or 8) overrides the model's own setting (recon.symmetry);
-    ``engine`` is how learned ones run their proximal operators (recon.engine.ENGINES)."""
+    ``self_ensemble`` (1, 2, 4 or 8) overrides the model's own setting (recon.symmetry)."""
     if method not in METHODS:
         raise ModelError(f"unknown method {method!r}; expected one of {', '.join(METHODS)}")
     if self_ensemble is not None and method in CLASSICAL:
@@ -67,4 +61,4 @@ def make_method(method: str, n_shots: int, model: str | None = None, device: str
         except ValueError as e:
             raise ModelError(str(e)) from None
         net.config.self_ensemble = self_ensemble
-    return LearnedMethod(net, name, engine)
+    return LearnedMethod(net, name)

@@ -16,11 +16,6 @@ METHODS = LEARNED + CLASSICAL
 # self-ensemble sizes: averages over this many flips/transposes of the problem (recon.symmetry)
 ENSEMBLE_SIZES = (1, 2, 4, 8)
 
-# how the proximal operators' convolutions run (recon.engine); auto: channels-last on the CPU
-# (the fastest measured there), eager on other devices
-ENGINES = ("auto", "eager", "channels-last")
-DEFAULT_ENGINE = "auto"
-
 # files lfcam reconstruct --format can write (recon.pipeline.write_outputs)
 OUTPUT_FORMATS = ("npz", "png16", "tiff", "h5")
 

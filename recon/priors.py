@@ -124,8 +124,4 @@ class LearnedProx(nn.Module):
     def forward(self, L: torch.Tensor) -> torch.Tensor:
         if torch.is_grad_enabled():
             return L + self.delta * self.residual(L)
-        r = self.residual(L)
-        if r.stride() == L.stride():
-            return r.mul_(self.delta).add_(L)   # inference: in place, no new tensor
-        # a channels-last residual (recon.engine): the result in L's layout, which the data step reads
-        return torch.addcmul(L, r, self.delta, out=torch.empty_like(L))
+        return self.residual(L).mul_(self.delta).add_(L)   # inference: one pass, no new tensor

@@ -221,19 +221,3 @@ def test_simulate_reports_each_step_to_its_progress_bar(tmp_path):
     simulate(lf, tmp_path / "s", 1, progress=seen.append)
     assert tuple(seen) == SIMULATE_STEPS
     assert (tmp_path / "s" / "truth" / "lightfield.npz").is_file()
-
-
-def test_engines_agree_and_an_unknown_engine_is_refused(session, tmp_path, capsys):
-    torch.manual_seed(0)
-    save_model(tmp_path / "tiny", UnrolledHQS(ModelConfig(iterations=2, features=8)), {"n_shots": [2]})
-    args = ["reconstruct", str(session), "--calibration", str(session / "truth" / "calibration.npz"),
-            "--model", str(tmp_path / "tiny.safetensors"), "--no-progress"]
-    out = {}
-    for e in ("eager", "channels-last"):
-        assert main(args + ["--engine", e, "--format", "npz", "--out", str(tmp_path / e)]) == 0
-        out[e], _ = load_npz(tmp_path / e / "lightfield.npz")
-    assert np.abs(out["eager"] - out["channels-last"]).max() < 1e-4
-    capsys.readouterr()
-    with pytest.raises(SystemExit):
-        main(args + ["--engine", "onnx", "--out", str(tmp_path / "x")])
-    assert "invalid choice" in capsys.readouterr().err and not (tmp_path / "x").exists()

@@ -1,71 +1,56 @@
-"""recon.engine: the channels-last engine matches eager; the allocator setting is safe to repeat."""
+"""recon.engine: the allocator setting is safe to repeat and stops fresh feature maps from faulting."""
 from __future__ import annotations
 
 import platform
+import subprocess
 import sys
 
 import pytest
 import torch
 
-from optics import cfa, modulation
-from optics.sensing import SensingOperator
 from recon import engine
-from recon.methods import LearnedMethod
-from recon.unrolled import ModelConfig, UnrolledHQS
+
+# a fresh interpreter: the allocator setting is process-wide and cannot be undone. Blocks as torch's
+# CPU allocator takes them (posix_memalign, 64-byte aligned), without importing torch
+PROBE = """
+import ctypes, resource, sys
+from recon import engine
+if sys.argv[1] == "tuned":
+    assert engine.tune_allocator()
+libc = ctypes.CDLL("libc.so.6")
+libc.posix_memalign.argtypes = [ctypes.POINTER(ctypes.c_void_p), ctypes.c_size_t, ctypes.c_size_t]
+libc.memset.argtypes, libc.free.argtypes = [ctypes.c_void_p, ctypes.c_int, ctypes.c_size_t], [ctypes.c_void_p]
+n = 48 * 376 * 541 * 4                     # 39 MB, a feature map of the shipped prior
+f0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+for _ in range(40):                        # a fresh block each time, written, freed at once
+    p = ctypes.c_void_p()
+    assert libc.posix_memalign(ctypes.byref(p), 64, n) == 0
+    libc.memset(p, 1, n)
+    libc.free(p)
+print(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - f0)
+"""
 
 
-def _problem(n_shots=2, h=18, w=22):
-    g = torch.Generator().manual_seed(3)
-    psi = modulation.independent(n_shots, (3, 3), cfa.bayer((h, w)), g)      # [N, U, V, H, W, 3]
-    from optics.layout import psi_to_channels
-    p = psi_to_channels(psi)[None]
-    L = torch.rand(1, 27, h, w, generator=g)
-    I = SensingOperator(p).A(L)
-    return I, p
-
-
-def _model(prior="conv2d", data_step="closed-form"):
-    torch.manual_seed(0)
-    return UnrolledHQS(ModelConfig(data_step=data_step, iterations=2, prior=prior, features=8, layers=3,
-                                   views=(3, 3))).eval()
-
-
-@pytest.mark.parametrize("data_step", ["closed-form", "gradient"])
-def test_channels_last_matches_eager(data_step):
-    I, psi = _problem()
-    model = _model(data_step=data_step)
-    with torch.no_grad():
-        ref = model(I, psi, clip=False)
-        before = {k: v.clone() for k, v in model.state_dict().items()}
-        engine.prepare(model, "channels-last")
-        w = model.prox[0].residual.convs[0].weight
-        assert w.is_contiguous(memory_format=torch.channels_last) and not w.is_contiguous()
-        out = model(I, psi, clip=False)
-        V = model.iterate(SensingOperator(psi), I)
-    assert V.is_contiguous()                      # the data steps read NCHW
-    assert (out - ref).abs().max().item() < 1e-4
-    for k, v in model.state_dict().items():       # values, names and shapes kept
-        assert torch.equal(v, before[k])
-    engine.prepare(model, "eager")
-    assert model.prox[0].residual.convs[0].weight.is_contiguous()
-
-
-def test_learned_method_uses_the_default_engine_and_other_priors_keep_nchw():
-    m = LearnedMethod(_model(), "t")
-    assert m.engine == engine.DEFAULT_ENGINE == "auto"        # channels-last on the CPU
-    assert m.model.prox[1].residual.convs[-1].weight.is_contiguous(memory_format=torch.channels_last)
-    ms = LearnedMethod(_model(prior="multiscale"), "t")
-    assert all(p.is_contiguous() for p in ms.model.parameters())
-    off_cpu = engine.prepare(_model().to("meta"), "auto")     # any other device: eager, untouched
-    assert all(p.is_contiguous() for p in off_cpu.parameters())
-    with pytest.raises(ValueError, match="unknown engine"):
-        engine.prepare(_model(), "onnx")
-
-
-def test_tune_allocator_is_idempotent():
+def test_tune_allocator_is_idempotent_and_keeps_memory_usable():
     first = engine.tune_allocator()
     assert engine.tune_allocator() is first
     if sys.platform.startswith("linux") and platform.libc_ver()[0] == "glibc":
         assert first is True
     x = torch.ones(16, 1024, 1024)               # 64 MB, over glibc's default mmap threshold
     assert x.sum().item() == 16 * 1024 * 1024
+
+
+def test_freed_feature_maps_are_reused_without_page_faults():
+    if not (sys.platform.startswith("linux") and platform.libc_ver()[0] == "glibc"):
+        pytest.skip("mallopt is glibc's")
+    faults = {}
+    for mode in ("default", "tuned"):
+        r = subprocess.run([sys.executable, "-c", PROBE, mode], capture_output=True, text=True, timeout=120,
+                           env={"OMP_NUM_THREADS": "1", "PATH": "/usr/bin:/bin"})
+        assert r.returncode == 0, r.stderr[-2000:]
+        faults[mode] = int(r.stdout.split()[-1])
+    # default: each 39 MB block is mapped afresh (~9 600 pages of 4 KiB per tensor)
+    assert faults["default"] > 40 * 5000
+    # tuned: the heap holds a few such blocks (posix_memalign splits them) and then reuses them
+    assert faults["tuned"] < faults["default"] / 5
+
