@@ -184,13 +184,17 @@ class _Op:
         for a in (0, 1):
             cols = [int(self.tile_c[a, 0]), int(self.tile_c[a, 1])]
             uc = sorted(set(cols))
-            t = torch.zeros(Wm, len(uc), U * self.Hp[a])
+            t = torch.empty(len(uc), Wm, U * self.Hp[a])
             for b in (0, 1):
                 n = V * self.Wp[b] * U * self.Hp[a]
                 blk = z[pos:pos + n].reshape(V * self.Wp[b], U * self.Hp[a])
                 pos += n
-                t[:, uc.index(cols[b])] += sBxT[b] @ blk                                       # [Wm, U·H_a]
-            t = t.permute(2, 0, 1).reshape(U * self.Hp[a], Wm * len(uc))
+                ci = uc.index(cols[b])
+                if b == 0 or cols[1] != cols[0]:
+                    torch.mm(sBxT[b], blk, out=t[ci])                                          # [Wm, U·H_a]
+                else:
+                    t[ci] += sBxT[b] @ blk
+            t = t.permute(2, 1, 0).reshape(U * self.Hp[a], Wm * len(uc))
             if uc[-1] - uc[0] == len(uc) - 1:
                 acc[:, :, uc[0]:uc[-1] + 1] += (sByT[a] @ t).reshape(Hm, Wm, len(uc))
             else:
@@ -838,9 +842,11 @@ def crop_box(shape: tuple[int, int], size: tuple[int, int] = (96, 128)) -> tuple
 def fit(psi: np.ndarray, good: np.ndarray, cfa: np.ndarray, kinds=("pinhole", "interpolated"),
         init: om.MaskGeometry | None = None, reg_info: dict | None = None, outer: int = 6,
         log=None, warm: ParametricModel | None = None, fit_gains: bool = False,
-        polish: int = 2, screen: int = 1) -> tuple[ParametricModel, dict[str, float], ParametricFitter]:
+        polish: int = 2, screen: int = 0) -> tuple[ParametricModel, dict[str, float], ParametricFitter]:
     """Fit every kind in ``kinds`` (geometry by registration + LM, mask, response, optionally the LED
-    gains); the best one by residual wins."""
+    gains); the best one by residual wins. With several kinds each is first fitted with ``screen`` geometry
+    steps (0: mask, response and gains at the registered geometry, which tells Eq. 6 from interpolated optics
+    by 10 % or more of the residual on the sim bench), and the winner goes on to ``outer`` steps in all."""
     log = log or (lambda *a: None)
     tile, psi_reg = registration_input(psi, cfa, good)
     if init is None and warm is None:
@@ -853,7 +859,8 @@ def fit(psi: np.ndarray, good: np.ndarray, cfa: np.ndarray, kinds=("pinhole", "i
                 f"to one another (no overlap left to correlate); capture a larger sensor window "
                 f"(at least 64x64 pixels)")
     best, scores, best_f = None, {}, None
-    # with several kinds, a short fit of each (``screen`` geometry steps) picks the kind; the winner goes on
+    # with several kinds, a short fit of each (``screen`` geometry steps; 0: at the registered geometry) picks the
+    # kind, and the winner goes on
     screen = outer if len(kinds) == 1 else min(screen, outer)
     for kind in kinds:
         f = ParametricFitter(psi, good, cfa, kind=kind, log=log, fit_gains=fit_gains)

@@ -1,14 +1,14 @@
 """calibrate.pipeline: the named stages are timed and logged, and the result is pinned to a reference.
 
-The reference figures were recorded from the calibration before its split into stages; any change to
-the arithmetic of the pipeline moves them (they agree to ~1e-12 between 1 and 2 threads)."""
+Any change to the arithmetic of the pipeline moves the reference figures (they agree to ~1e-12 between 1
+and 2 threads); a change that is meant to move them is checked against the bench's truth first."""
 import numpy as np
 import pytest
 
 # auto on the pinhole bench (tests/calibrate/conftest.py): Σψ per shot, Σ psi_std, Σ flat, bad pixels,
-# flat-field residual
-REFERENCE = ([12668.89164740406, 12651.35427354183], 108.34889892372303, 3069.007073223591, 7,
-             0.008124752374469666)
+# flat-field residual (ψ 0.846 % from the bench's truth)
+REFERENCE = ([12668.662108148448, 12651.503604376689], 108.55499943654286, 3069.007796525955, 7,
+             0.00812215256000106)
 
 
 def test_stages_are_timed_and_the_result_matches_the_reference(pinhole_bench):
