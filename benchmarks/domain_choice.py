@@ -10,7 +10,7 @@ their context) and, for each, asks the domain check for its automatic choice twi
 then reconstructs with each and with hqs-tv (its tuned 30 iterations) and prints the PSNRs.
 
 Cases: every case of docs/results/stability/n{1,3}/stability.csv where a cf-hqs model fell below
-hqs-tv; extra noise levels around the limits (g = 0.25 … 0.05); and the ordinary cases the rules
+hqs-tv; the other misregistrations (0.5, 1, 2 px); extra noise levels around the limits (g = 0.25 … 0.05); and the ordinary cases the rules
 must leave alone: each CCM family with noise none and low (g = 1), cameras drawn from
 optics.camera.CameraFamily (its defaults: gains 0.25–4, small calibration errors, exact Eq. 36
 noise), and `lfcam demo` outputs given with --demo (their own calibration and photon transfer;
@@ -41,6 +41,7 @@ from recon.methods import make_method  # noqa: E402
 
 EXTRA_NOISE = ["g=0.25", "g=0.2", "g=0.15", "g=0.07", "g=0.05"]
 FAMILIES = ["independent", "pinhole", "interpolated"]
+MISREGISTRATION = [0.5, 1.0, 2.0]
 
 
 def _level(sweep: str, text: str):
@@ -171,7 +172,8 @@ def print_tables(rows: list[dict]) -> None:
     gained = [r["psnr_now"] - r["psnr_before"] for r in below]
     print(f"\n{len(below)} cases; switched {sum(r['now'] != r['before'] for r in below)}; "
           f"total {sum(gained):+.1f} dB, worst {min(gained):+.2f}, best {max(gained):+.2f}")
-    for title, grp in (("Extra noise levels (the noise-range rule)", "noise"), ("Ordinary cases", "ordinary")):
+    for title, grp in (("Misregistration where the learned models stayed above hqs-tv", "misregistration"),
+                       ("Extra noise levels (the noise-range rule)", "noise"), ("Ordinary cases", "ordinary")):
         sel = [r for r in rows if r["group"] == grp]
         if not sel:
             continue
@@ -183,7 +185,7 @@ def print_tables(rows: list[dict]) -> None:
                   f"{'yes' if r['now'] == r['before'] else '**no**'} | {_f(r['psnr_before'])} | {_f(r['psnr_now'])} | "
                   f"{_f(r['psnr_hqs_tv'])} | {_f(r['ratio'])} | {_g(r['g_eq'])} |")
     ordinary = [r["ratio"] for r in rows if r["group"] == "ordinary" and r["ratio"] is not None]
-    misreg = [r["ratio"] for r in rows if r["group"] == "below" and r["case"].startswith("misregistration")]
+    misreg = [r["ratio"] for r in rows if r["case"].startswith("misregistration")]
     if ordinary and misreg:
         print(f"\nmisfit ratio: ordinary ({len(ordinary)}) {min(ordinary):.2f} … median {np.median(ordinary):.2f} … "
               f"{max(ordinary):.2f}; misregistration ({len(misreg)}) {min(misreg):.2f} … {max(misreg):.2f}; "
@@ -214,6 +216,8 @@ def main() -> int:
             run = Runner(N, Path(tmp))
             todo = [("below", sc, sw, lv) for sc, sw, lv in below_cases(N, scenes)]
             for name in scenes:
+                todo += [("misregistration", name, "misregistration", d) for d in MISREGISTRATION
+                         if ("below", name, "misregistration", d) not in todo]
                 todo += [] if a.no_extra else [("noise", name, "noise", g) for g in EXTRA_NOISE]
                 todo += [("ordinary", name, "noise", (fam, lvl)) for fam in FAMILIES for lvl in ("none", "low")]
             for group, name, sweep, level in todo:

@@ -75,15 +75,19 @@ HQS_TV = "hqs-tv"
 # stability sweep's, benchmarks/domain_choice.py): the gain where switching to hqs-tv stops losing
 # more on one scene than it saves on the other. N = 3, cf-hqs-n3 − hqs-tv in dB, Begonia / dead
 # leaves: g = 0.25 −0.6 / +3.9, 0.2 −2.0 / +3.2, 0.15 −3.4 / +2.6, 0.1 −5.5 / +1.0, so the limit lies
-# between 0.2 and 0.15. N = 1, cf-hqs-n1: g = 0.1 −0.7 / +2.6, 0.07 −2.0 / +2.1, 0.05 −3.4 / +1.9.
+# between 0.2 and 0.15. N = 1, cf-hqs-n1: g = 0.1 −0.7 / +2.6, 0.07 −2.0 / +2.1, 0.05 −3.4 / +1.3.
 NOISE_LIMIT_GAIN = {"cf-hqs-n1": 0.06, "cf-hqs-n3": 0.17}
 # Other models (cf-hqs-n2, adapted or camera-trained models): their card's lowest training gain
 # times this factor, cf-hqs-n3's (trained with "none" and "low", g = 1, it holds to g ≈ 0.17).
 NOISE_RANGE = 0.17
 # Misfit: the robust model's residual on noiseless in-family shots (its own misfit, the largest of
 # the ordinary cases: dead leaves 1 at N = 1, 8e-3 … 1.3e-2) and the share of the relative noise σ
-# that its residual keeps (0.24 … 0.42 at g = 0.1, N = 3; 0.15 at N = 1). The residual these
-# explain is √(floor² + (share·σ)²); MISFIT_RATIO times that is a misfit.
+# that its residual keeps (N = 3: 0.42 … 0.48 on Begonia at g = 0.1 … 0.07, 0.24 … 0.28 on dead
+# leaves; N = 1: 0.15 or less). The residual these explain is √(floor² + (share·σ)²), and
+# MISFIT_RATIO times that is a misfit. The ratio on 48×64 crops (docs/camera.md): ordinary cases
+# (ψ families × none/low noise, camera-family draws, lfcam demo benches) 0.25 … 1.18;
+# misregistration 0.5 … 2 px 1.37 … 11.8 (1.37: dead leaves at N = 1 and 0.5 px, where cf-hqs-n1
+# still beats hqs-tv, so it is left below the threshold).
 ROBUST_RESIDUAL_FLOOR = 1.2e-2
 NOISE_RESIDUAL_SHARE = 0.45
 MISFIT_RATIO = 2.0
@@ -427,10 +431,10 @@ def choose(method: str, n_shots: int, shots: np.ndarray, psi, meta: dict, calibr
         r = facts["misfit_ratio"]
         if r < MISFIT_RATIO:
             return None
-        explains = "its own misfit" + (f" and the predicted noise ({_fmt(noise)})" if noise
-                                       else " (no noise model recorded)" if noise is None else "")
+        explains = (f"its own misfit and the predicted noise ({_fmt(noise)}) explain" if noise
+                    else "its own misfit explains" + (" (no noise model recorded)" if noise is None else ""))
         return (f"the shots do not fit the calibration: {probe}'s data residual is {_fmt(facts['robust_residual'])}, "
-                f"{r:.1f}x what {explains} explain (a misfit from {MISFIT_RATIO:g}x); recalibrate, check the "
+                f"{r:.1f}x what {explains} (a misfit from {MISFIT_RATIO:g}x); recalibrate, check the "
                 f"mask registration (docs/calibration.md), or flag defective pixels (bad_pixels)")
 
     def beyond_range(name: str) -> str | None:
