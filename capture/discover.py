@@ -15,12 +15,15 @@ or as a one-entry list with ``error``, so one broken bus does not hide the other
 from __future__ import annotations
 
 import glob
+import logging
 import os
 import re
 import shutil
 import subprocess
 import sys
 from typing import Any, Callable
+
+_logger = logging.getLogger(__name__)
 
 ZABER_VID = 0x2939
 FTDI_FT232R = (0x0403, 0x6001)
@@ -87,8 +90,8 @@ def list_opencv(indices: list[int] | None = None, capture_factory: Callable[...,
             else:
                 try:
                     entry["backend"] = str(cap.getBackendName())
-                except Exception:     # fakes and old OpenCV builds
-                    pass
+                except (AttributeError, cv2.error) as e:     # fakes and old OpenCV builds
+                    _logger.debug("camera %d: no backend name (%s)", i, e)
                 entry["fourcc"] = _fourcc(cap.get(cv2.CAP_PROP_FOURCC))
                 ok, frame = cap.read()
                 if not ok or frame is None:
@@ -104,8 +107,8 @@ def list_opencv(indices: list[int] | None = None, capture_factory: Callable[...,
             if cap is not None:
                 try:
                     cap.release()
-                except Exception:
-                    pass
+                except (AttributeError, cv2.error) as e:     # fakes, or a driver that fails while closing
+                    _logger.debug("camera %d: release failed (%s)", i, e)
         out.append(entry)
     return out
 

@@ -106,7 +106,8 @@ class OpenCVCamera(ExposureGainState):
         cv2 = self._cv2
         try:
             backend = str(self._cap.getBackendName()).upper()
-        except Exception:     # a capture object without getBackendName (older OpenCV, fakes)
+        except (AttributeError, cv2.error) as e:   # no getBackendName (older OpenCV, fakes) or the backend refuses
+            _logger.debug("OpenCV camera: no backend name (%s)", e)
             backend = ""
         for value in MANUAL_EXPOSURE.get(backend, MANUAL_EXPOSURE_DEFAULT):
             if self._cap.set(cv2.CAP_PROP_AUTO_EXPOSURE, value) and \
@@ -197,5 +198,5 @@ class OpenCVCamera(ExposureGainState):
     def close(self) -> None:
         try:
             self._cap.release()
-        except Exception:
-            pass
+        except (AttributeError, self._cv2.error) as e:   # no release (fakes), or the driver fails while closing
+            _logger.debug("OpenCV camera: release failed (%s)", e)

@@ -264,3 +264,22 @@ def test_tether_timeout_reaches_the_driver(tmp_path):
                                    "--out", str(tmp_path / "s")])
     cam = open_camera(a.camera, trigger=a.trigger, timeout_s=a.tether_timeout)
     assert cam.timeout_s == 75.0
+
+
+def test_opencv_close_logs_a_failing_release_and_lets_other_errors_through(bench, caplog):
+    import cv2
+
+    class Failing(SimVideoCapture):
+        error: BaseException = cv2.error("release failed")
+
+        def release(self):
+            raise self.error
+
+    cap = Failing(bench)
+    cam = OpenCVCamera(0, capture_factory=lambda i: cap)
+    with caplog.at_level("DEBUG", logger="capture.opencv_camera"):
+        cam.close()                                          # OpenCV's own error: logged, not raised
+    assert "release failed" in caplog.text
+    cap.error = RuntimeError("a bug")
+    with pytest.raises(RuntimeError, match="a bug"):          # anything else is not swallowed
+        cam.close()
