@@ -136,3 +136,11 @@ def test_bench_save_front_is_the_front_reconstruct_then_uses(tmp_path, monkeypat
     assert "shipped front" in pl.source and "has no N = 3" in pl.source       # falls back for another N
     with pytest.raises(b.BudgetError, match="N = 5"):
         b.plan(5, 1000, "best", None, None, None, "", probe=False)
+
+
+def test_a_plan_restricted_to_hqs_tv_where_the_domain_check_chose_it(tmp_path, monkeypatch):
+    monkeypatch.setenv("LFCAM_FRONT", str(tmp_path / "none.json"))       # the shipped front
+    for q in ("draft", "standard", "best"):
+        pl = b.plan(3, 5 * 5 * 64 * 64, q, None, None, None, "hqs-tv: noise", probe=False, method="hqs-tv")
+        assert pl.point.method == "hqs-tv" and pl.point.model is None
+    assert b.plan(3, 5 * 5 * 64 * 64, "best", None, None, "cf-hqs-n3", "robust", probe=False).point.method != "hqs-tv"
