@@ -112,3 +112,36 @@ def test_learned_optics_need_the_direct_sim_camera_and_the_same_model_on_resume(
     assert main([*CAPTURE, "--optics", str(path), "--out", str(out), "--resume"]) == 2
     err = capsys.readouterr().err.strip()
     assert "not the one the session was captured with" in err and len(err.splitlines()) == 1
+
+
+def test_learned_optics_bench_captures_calibrates_and_reconstructs_through_the_cli(tmp_path, capsys, learned_model):
+    import numpy as np
+
+    from lfio import calibration as calib_io
+    from lfio.lightfield import load_npz
+    from recon.metrics import psnr
+
+    path, optics = learned_model
+    optics.mask.fit_uniform_(30, n=128, seed=0)           # a mask with contrast, as training starts it
+    from recon.models import load_model, save_model
+    model = load_model(path)
+    model.optics = optics
+    save_model(path.with_suffix(""), model, {"optics": optics.to_json(), "n_shots": [1, 2]})
+    bench = ["--camera", "sim", "--stage", "sim", "--light", "sim", "--shots", "2", "--size", "48x64",
+             "--views", "3x3", "--seed", "3", "--optics", str(path), "--no-progress"]
+    cal, shots = tmp_path / "cal", tmp_path / "shots"
+    assert main(["capture", *bench, "--plan", "calibration", "--out", str(cal), "--truth", str(cal / "truth")]) == 0
+    assert main(["calibrate", str(cal), "--out", str(tmp_path / "cal.npz"), "--quiet", "--no-progress"]) == 0
+    c, truth = calib_io.load(tmp_path / "cal.npz"), calib_io.load(cal / "truth" / "calibration.npz")
+    good = ~(c.bad_pixels | truth.bad_pixels)
+    err = np.sqrt(((c.psi - truth.psi)[..., good, :] ** 2).mean() / (truth.psi[..., good, :] ** 2).mean())
+    # measured 1.53 % (Bayer, same commands: 0.68 %): through this tile the registration's shot offset comes out
+    # ~0.9 px long on interpolated optics and the kind screen keeps pinhole (docs/learned-optics.md)
+    assert c.cfa == truth.cfa and c.meta["mask_id"] == truth.meta["mask_id"] and err < 0.02
+    assert main(["capture", *bench, "--plan", "shots", "--out", str(shots), "--truth", str(shots / "truth")]) == 0
+    out = {}
+    for name, cp in (("calibrated", tmp_path / "cal.npz"), ("true", shots / "truth" / "calibration.npz")):
+        assert main(["reconstruct", str(shots), "--calibration", str(cp), "--method", "min-norm",
+                     "--out", str(tmp_path / name), "--no-progress"]) == 0
+        out[name] = psnr(load_npz(tmp_path / name / "lightfield.npz")[0], load_npz(shots / "truth" / "lightfield.npz")[0])
+    assert abs(out["calibrated"] - out["true"]) < 0.3, out
