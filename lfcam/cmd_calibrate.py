@@ -130,12 +130,14 @@ def run(a: argparse.Namespace) -> int:
 
     with stages("open session"):
         session = Session.open(a.session, verify=not a.no_verify)
+    threads = torch.get_num_threads()
     torch.set_num_threads(a.threads)
     t, c = time.perf_counter(), time.process_time()
     try:
         cal, summary = calibrate(session, model=a.model, log=log_and_advance, kinds=kinds)
     finally:
         bar.close()
+        torch.set_num_threads(threads)          # a caller in this process (lfcam demo) keeps its own
     inner = {k: v for k, v in summary.timings.items() if k.endswith("_s") and k != "total_s"}
     cpu = getattr(summary.timings, "cpu", {})
     for k, v in inner.items():

@@ -40,19 +40,24 @@ def test_auto_picks_per_pixel_for_per_pixel_defects(tmp_path):
     assert summ.selection["per_pixel"] < summ.selection["parametric"]
 
 
-def test_cli_calibrate_and_check(pinhole_bench, tmp_path, capsys):
+def test_cli_calibrate_and_check(pinhole_bench, tmp_path, capsys, monkeypatch):
     import torch
 
+    import calibrate.pipeline
     from lfcam.cli import main
     from lfio.calibration import load
 
     out = tmp_path / "cal.npz"
+    seen = []
+    fit = calibrate.pipeline.calibrate
+    monkeypatch.setattr(calibrate.pipeline, "calibrate", lambda *a, **k: (seen.append(torch.get_num_threads()),
+                                                                          fit(*a, **k))[1])
     threads = torch.get_num_threads()
     torch.set_num_threads(2)
     try:
         assert main(["calibrate", str(pinhole_bench["cal"]), "--model", "per-pixel", "--out", str(out), "--quiet",
                      "--threads", "1"]) == 0
-        assert torch.get_num_threads() == 1                                  # --threads, not torch's default
+        assert seen == [1] and torch.get_num_threads() == 2      # --threads for the fit, the caller's count after
     finally:
         torch.set_num_threads(threads)
     cal = load(out)
