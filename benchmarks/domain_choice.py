@@ -9,9 +9,9 @@ their context) and, for each, asks the domain check for its automatic choice twi
 (`safe`: with the misfit and noise-range rules) and without those rules (the choice before them),
 then reconstructs with each and with hqs-tv (its tuned 30 iterations) and prints the PSNRs.
 
-Cases: every case of docs/results/stability/n{1,3}/stability.csv where a cf-hqs model fell below
-hqs-tv; the other misregistrations (0.5, 1, 2 px); extra noise levels around the limits (g = 0.25 … 0.05); and the ordinary cases the rules
-must leave alone: each CCM family with noise none and low (g = 1), cameras drawn from
+Cases: every case of docs/results/stability/nN/stability.csv (N = 1, 3) where a cf-hqs model fell
+below hqs-tv; the other misregistrations (0.5, 1, 2 px); the noise levels around the limits
+(g = 1 … 0.05, unless --no-extra); and the ordinary cases the rules must leave alone: each CCM family with noise none and low (g = 1), cameras drawn from
 optics.camera.CameraFamily (its defaults: gains 0.25–4, small calibration errors, exact Eq. 36
 noise), and `lfcam demo` outputs given with --demo (their own calibration and photon transfer;
 choice only, the PSNRs are the demo's summary.json).
@@ -39,7 +39,7 @@ from recon import bench, domain, metrics, perturb, stability  # noqa: E402
 from recon.baselines import HQSTV  # noqa: E402
 from recon.methods import make_method  # noqa: E402
 
-EXTRA_NOISE = ["g=0.25", "g=0.2", "g=0.15", "g=0.07", "g=0.05"]
+EXTRA_NOISE = ["g=1", "g=0.33", "g=0.25", "g=0.2", "g=0.15", "g=0.1", "g=0.07", "g=0.05"]
 FAMILIES = ["independent", "pinhole", "interpolated"]
 MISREGISTRATION = [0.5, 1.0, 2.0]
 
@@ -218,7 +218,8 @@ def main() -> int:
             for name in scenes:
                 todo += [("misregistration", name, "misregistration", d) for d in MISREGISTRATION
                          if ("below", name, "misregistration", d) not in todo]
-                todo += [] if a.no_extra else [("noise", name, "noise", g) for g in EXTRA_NOISE]
+                todo += [] if a.no_extra else [("noise", name, "noise", g) for g in EXTRA_NOISE
+                                               if ("below", name, "noise", g) not in todo]
                 todo += [("ordinary", name, "noise", (fam, lvl)) for fam in FAMILIES for lvl in ("none", "low")]
             for group, name, sweep, level in todo:
                 sc = scenes[name]

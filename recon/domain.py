@@ -75,9 +75,10 @@ HQS_TV = "hqs-tv"
 # stability sweep's, benchmarks/domain_choice.py): the gain where switching to hqs-tv stops losing
 # more on one scene than it saves on the other. N = 3, cf-hqs-n3 − hqs-tv in dB, Begonia / dead
 # leaves: g = 0.25 −0.6 / +3.9, 0.2 −2.0 / +3.2, 0.15 −3.4 / +2.6, 0.1 −5.5 / +1.0, so the limit lies
-# between 0.2 and 0.15. N = 1, cf-hqs-n1: g = 0.1 −0.7 / +2.6, 0.07 −2.0 / +2.1, 0.05 −3.4 / +1.3.
-NOISE_LIMIT_GAIN = {"cf-hqs-n1": 0.06, "cf-hqs-n3": 0.17}
-# Other models (cf-hqs-n2, adapted or camera-trained models): their card's lowest training gain
+# between 0.2 and 0.15. N = 2, cf-hqs-n2: g = 0.2 −0.3 / +3.6, 0.15 −1.6 / +3.1, 0.1 −3.9 / +1.8.
+# N = 1, cf-hqs-n1: g = 0.1 −0.7 / +2.6, 0.07 −2.0 / +2.1, 0.05 −3.4 / +1.3.
+NOISE_LIMIT_GAIN = {"cf-hqs-n1": 0.06, "cf-hqs-n2": 0.12, "cf-hqs-n3": 0.17}
+# Other models (adapted or camera-trained ones): their card's lowest training gain
 # times this factor, cf-hqs-n3's (trained with "none" and "low", g = 1, it holds to g ≈ 0.17).
 NOISE_RANGE = 0.17
 # Misfit: the robust model's residual on noiseless in-family shots (its own misfit, the largest of
@@ -87,15 +88,18 @@ NOISE_RANGE = 0.17
 # MISFIT_RATIO times that is a misfit. The ratio on 48×64 crops (docs/camera.md): ordinary cases
 # (ψ families × none/low noise, camera-family draws, lfcam demo benches) 0.25 … 1.18;
 # misregistration 0.5 … 2 px 1.37 … 11.8 (1.37: dead leaves at N = 1 and 0.5 px, where cf-hqs-n1
-# still beats hqs-tv, so it is left below the threshold).
+# still beats hqs-tv, so it is left below the threshold). At N = 2: ordinary 0.26 … 0.96,
+# misregistration 2.47 … 8.32.
 ROBUST_RESIDUAL_FLOOR = 1.2e-2
 NOISE_RESIDUAL_SHARE = 0.45
 MISFIT_RATIO = 2.0
 # families a noiseless model serves beyond its own when the shots are known to be noiseless, per N,
 # where measured: at N = 3 it beats the robust model on each (Begonia 128², docs/camera.md); at N = 1
-# on pinhole ψ (30.6 against 29.8 dB, 48×64) but not on interpolated ψ, where cf-hqs-n1-noiseless
-# collapses even without noise (14.1 against 29.4 dB; docs/stability.md). Not measured at N = 2.
-MASK_FAMILIES = {1: ("independent", "pinhole"), 3: ("independent", "interpolated", "pinhole")}
+# and 2 on pinhole ψ (30.6 against 29.8 dB, 34.6 against 32.6; Begonia 48×64) but not on interpolated
+# ψ, where cf-hqs-n1-noiseless collapses even without noise (14.1 against 29.4 dB; docs/stability.md)
+# and cf-hqs-n2-noiseless loses 5.9 dB (23.6 against 29.4).
+MASK_FAMILIES = {1: ("independent", "pinhole"), 2: ("independent", "pinhole"),
+                 3: ("independent", "interpolated", "pinhole")}
 
 
 @dataclass

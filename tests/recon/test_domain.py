@@ -163,9 +163,10 @@ def test_the_n1_noiseless_model_is_not_chosen_for_interpolated_masks(begonia):
     assert _choose(begonia, "noise", "none", n_shots=1, ccm="pinhole").model == "cf-hqs-n1-noiseless"
 
 
-def test_noise_limits_from_measurements_and_cards():
+def test_noise_limits_from_measurements_and_cards(monkeypatch):
     assert domain.noise_limit("cf-hqs-n3") == (domain.NOISE_LIMIT_GAIN["cf-hqs-n3"], "measured")
-    lim, why = domain.noise_limit("cf-hqs-n2")                  # trained with none and low (g = 1)
+    monkeypatch.delitem(domain.NOISE_LIMIT_GAIN, "cf-hqs-n2")     # not measured: from its card
+    lim, why = domain.noise_limit("cf-hqs-n2")                    # trained with none and low (g = 1)
     assert lim == pytest.approx(domain.NOISE_RANGE) and "g = 1" in why
     assert domain.trained_gain({"noise": ["none", "low"]}) == 1.0
     assert domain.trained_gain({"noise": "high"}) == pytest.approx(0.33)
