@@ -11,13 +11,15 @@ then reconstructs with each and with hqs-tv (its tuned 30 iterations) and prints
 
 Cases: every case of docs/results/stability/nN/stability.csv (N = 1, 3) where a cf-hqs model fell
 below hqs-tv; the other misregistrations (0.5, 1, 2 px); the noise levels around the limits
-(g = 1 … 0.05, unless --no-extra); and the ordinary cases the rules must leave alone: each CCM family with noise none and low (g = 1), cameras drawn from
-optics.camera.CameraFamily (its defaults: gains 0.25–4, small calibration errors, exact Eq. 36
-noise), and `lfcam demo` outputs given with --demo (their own calibration and photon transfer;
-choice only, the PSNRs are the demo's summary.json).
+(g = 1 … 0.05, unless --no-extra); and the ordinary cases the rules must leave alone: each CCM
+family with noise none and low (g = 1), cameras drawn from optics.camera.CameraFamily (its
+defaults: gains 0.25–4, small calibration errors, exact Eq. 36 noise), and `lfcam demo` outputs
+given with --demo (their own calibration and photon transfer; choice only, the PSNRs are the
+demo's summary.json).
 
-Prints three tables (markdown): the cases where a learned model fell below hqs-tv, the ordinary
-cases, and the misfit ratio of each group with the margin between them.
+Prints markdown tables: the cases where a learned model fell below hqs-tv, the other
+misregistrations, the noise levels and the ordinary cases; then the misfit ratio of the ordinary
+and misregistered groups with the margin between them.
 """
 from __future__ import annotations
 
