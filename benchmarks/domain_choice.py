@@ -164,6 +164,12 @@ def _g(x) -> str:
 def print_tables(rows: list[dict]) -> None:
     short = lambda m: "hqs-tv" if m == domain.HQS_TV else (m or "–").replace("cf-hqs-", "")  # noqa: E731
     below = [r for r in rows if r["group"] == "below"]
+    if below:
+        print_below(below, short)
+    _print_rest(rows, short)
+
+
+def print_below(below: list[dict], short) -> None:
     print("\n### Cases where a learned model fell below hqs-tv in the sweep\n")
     print("| scene | N | case | before: model, dB | now: choice, dB | hqs-tv dB | now − before | misfit ratio | g_eq |")
     print("|---|---|---|---|---|---|---|---|---|")
@@ -174,6 +180,9 @@ def print_tables(rows: list[dict]) -> None:
     gained = [r["psnr_now"] - r["psnr_before"] for r in below]
     print(f"\n{len(below)} cases; switched {sum(r['now'] != r['before'] for r in below)}; "
           f"total {sum(gained):+.1f} dB, worst {min(gained):+.2f}, best {max(gained):+.2f}")
+
+
+def _print_rest(rows: list[dict], short) -> None:
     for title, grp in (("Misregistration where the learned models stayed above hqs-tv", "misregistration"),
                        ("Extra noise levels (the noise-range rule)", "noise"), ("Ordinary cases", "ordinary")):
         sel = [r for r in rows if r["group"] == grp]
