@@ -177,11 +177,21 @@ def crop_fit(pts: Points, cfa: np.ndarray, model: str, kinds: tuple[str, ...], l
     alone cannot separate neighbouring views whose ψ are nearly collinear, as with interpolated optics).
     With ``auto`` the crop is fitted on the even repeats (A) and scored on the odd ones (B).
     """
+    import torch
+
     H, W = pts.good.shape
     box = parametric.crop_box((H, W))
     fit_src = pts.pd.split[0] if model == "auto" else pts.P
-    par, scores, _ = parametric.fit(_crop(fit_src, box), pts.good[box], cfa[box], kinds=kinds, fit_gains=True,
-                                    log=log, outer=4)
+    # One thread whatever the caller set: the crop's sparse products take ≈ 0.2 ms each, too little to share,
+    # and with a second thread that the machine runs elsewhere each one waits for it (measured on the loaded
+    # 2-core machine: 9 s CPU with 1 thread, 1 min 46 s with 2).
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        par, scores, _ = parametric.fit(_crop(fit_src, box), pts.good[box], cfa[box], kinds=kinds, fit_gains=True,
+                                        log=log, outer=4)
+    finally:
+        torch.set_num_threads(threads)
     return CropFit(box=box, par=par, scores=scores)
 
 
