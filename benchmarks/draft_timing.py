@@ -74,8 +74,8 @@ def main() -> None:
     ap.add_argument("--threads", type=int, nargs="+", default=[1, 2])
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--arch", nargs="+", default=DEFAULT_ARCHS, metavar="K:F:LAYERS")
-    ap.add_argument("--engine", nargs="+", default=["eager", "channels-last"], choices=ENGINES,
-                    help="time each model with each of these engines (default eager and channels-last)")
+    ap.add_argument("--engine", nargs="+", default=[e for e in ENGINES if e != "auto"], choices=ENGINES,
+                    help="time each model with each of these engines (default: each one by name)")
     a = ap.parse_args()
     lf = np.random.default_rng(0).random((*VIEWS, H, W, 3), dtype=np.float32)
     print(f"# {H}x{W}, {VIEWS[0]}x{VIEWS[1]} views, random weights, median of {a.repeats}; wall / cpu seconds")
