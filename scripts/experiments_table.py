@@ -21,6 +21,12 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 FINDINGS = {
+    "cam-n1": "camera family (interpolated/pinhole masks, vignetting, PRNU, gains, Eq. 37 noise) at N = 1 from "
+              "cf-hqs-n1: 25.29 -> 25.32 dB in 1000 steps on Begonia through interpolated ψ at low noise; no better "
+              "default, ended",
+    "cam-n3-wide": "cam-n3 with the noise gain drawn from [0.08, 4] instead of [0.25, 4]: validation 24.92 -> 24.74 dB "
+                   "over 750 steps, the same decline as cam-n3 on the whole Begonia; ended (the domain check sends "
+                   "g = 0.1 shots to hqs-tv instead)",
     "cf-hqs-n1": "reference K = 8, F = 48 conv2d at N = 1 from scratch; plateaus at 25.2 dB from step 1000",
     "ss-hqs-n1": "SS-HQS twin of cf-hqs-n1: 21.87 dB against CF-HQS 25.04 at step 500 (+3.2 dB for the closed form)",
     "cf-hqs-n1-syn50": "half the patches dead leaves instead of a quarter: −0.08 dB after 900 steps",
