@@ -842,11 +842,13 @@ def crop_box(shape: tuple[int, int], size: tuple[int, int] = (96, 128)) -> tuple
 def fit(psi: np.ndarray, good: np.ndarray, cfa: np.ndarray, kinds=("pinhole", "interpolated"),
         init: om.MaskGeometry | None = None, reg_info: dict | None = None, outer: int = 6,
         log=None, warm: ParametricModel | None = None, fit_gains: bool = False,
-        polish: int = 2, screen: int = 0) -> tuple[ParametricModel, dict[str, float], ParametricFitter]:
+        polish: int = 2, screen: int = 1) -> tuple[ParametricModel, dict[str, float], ParametricFitter]:
     """Fit every kind in ``kinds`` (geometry by registration + LM, mask, response, optionally the LED
     gains); the best one by residual wins. With several kinds each is first fitted with ``screen`` geometry
-    steps (0: mask, response and gains at the registered geometry, which tells Eq. 6 from interpolated optics
-    by 10 % or more of the residual on the sim bench), and the winner goes on to ``outer`` steps in all."""
+    steps, and the winner goes on to ``outer`` steps in all. ``screen`` 0 (mask, response and gains at the
+    registered geometry) saves about 1 s on a 96×128 crop and picks the same kind on the Bayer sim benches,
+    but through a learned CFA, whose registration is biased, it kept pinhole on interpolated optics (48×64
+    bench: residual 2.63 % against 2.84 %, where one step each gives interpolated 2.48 % against 2.67 %)."""
     log = log or (lambda *a: None)
     tile, psi_reg = registration_input(psi, cfa, good)
     if init is None and warm is None:

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 # auto on the pinhole bench (tests/calibrate/conftest.py): Σψ per shot, Σ psi_std, Σ flat, bad pixels,
-# flat-field residual (ψ 0.846 % from the bench's truth)
-REFERENCE = ([12668.662108148448, 12651.503604376689], 108.55499943654286, 3069.007796525955, 7,
-             0.00812215256000106)
+# flat-field residual (ψ 0.856 % from the bench's truth)
+REFERENCE = ([12668.89164740406, 12651.35427354183], 108.34889892372303, 3069.007073223591, 7,
+             0.008124752374469666)
 
 
 def test_stages_are_timed_and_the_result_matches_the_reference(pinhole_bench):
