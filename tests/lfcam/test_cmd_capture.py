@@ -135,8 +135,8 @@ def test_learned_optics_bench_captures_calibrates_and_reconstructs_through_the_c
     c, truth = calib_io.load(tmp_path / "cal.npz"), calib_io.load(cal / "truth" / "calibration.npz")
     good = ~(c.bad_pixels | truth.bad_pixels)
     err = np.sqrt(((c.psi - truth.psi)[..., good, :] ** 2).mean() / (truth.psi[..., good, :] ** 2).mean())
-    # measured 1.53 % (Bayer, same commands: 0.68 %): through this tile the registration's shot offset comes out
-    # ~0.9 px long on interpolated optics and the kind screen keeps pinhole (docs/learned-optics.md)
+    # measured 0.90 % (Bayer, same commands: 0.68 %); through this tile the registration's shot offsets come out
+    # ~0.9 px long on interpolated optics before the fit corrects them (docs/learned-optics.md)
     assert c.cfa == truth.cfa and c.meta["mask_id"] == truth.meta["mask_id"] and err < 0.02
     assert main(["capture", *bench, "--plan", "shots", "--out", str(shots), "--truth", str(shots / "truth")]) == 0
     out = {}
