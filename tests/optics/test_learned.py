@@ -33,7 +33,7 @@ def test_cfa_projection_keeps_transmittances_in_unit_interval():
 def test_mask_distribution_has_the_papers_1443_parameters_and_samples_in_0_1():
     m = MaskDistribution()
     assert sum(p.numel() for p in m.parameters()) == 1443
-    s = m((50, 4), torch.Generator().manual_seed(0))
+    s = m((50, 4), torch.Generator().manual_seed(0)).detach()
     assert s.shape == (50, 4, 3) and float(s.min()) > 0 and float(s.max()) < 1
     # each draw is a fresh sample of the distribution
     assert not torch.equal(s, m((50, 4), torch.Generator().manual_seed(1)))
@@ -70,7 +70,7 @@ def test_learned_psi_works_with_every_builder(ccm):
     g = torch.Generator().manual_seed(0)
     psi = opt.psi(2, VIEWS, (8, 8), g)
     assert psi.shape == (2, 3, 3, 8, 8, 3)
-    assert float(psi.min()) >= 0 and float(psi.max()) <= 1 + 1e-5
+    assert float(psi.detach().min()) >= 0 and float(psi.detach().max()) <= 1 + 1e-5
     if ccm != "independent":
         # the same as the existing builder given that mask and CFA
         mask = opt.draw_mask(opt.mask_shape(2, VIEWS, (8, 8)), torch.Generator().manual_seed(5))
