@@ -91,6 +91,9 @@ FINDINGS = {
     "cf-hqs-n1-shear1-lr3": "lr 3e-4 on the refocused data: 28.47 dB; the in-focus centre of Begonia lost 0.46 dB",
     "cf-hqs-n1-shear-p50": "half the patches left unsheared: +0.08 dB and part of the in-focus centre back",
     "cf-hqs-n3-shear1": "refocus U(−1, 1) at N = 3: 30.68 dB, +0.09",
+    "draft-n3": "draft rung for N = 3 (K = 2, F = 24, 3 layers, 31 GFLOP), from scratch, anytime loss, distilled half "
+                "from cf-hqs-n3: 21.02 dB at step 500 (then 20.61 / 20.06 / 20.23 at 750 / 1000 / 1250), "
+                "0.93 s CPU per 376×541 light field at one thread",
 }
 
 

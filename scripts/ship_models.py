@@ -1,20 +1,29 @@
 """Ship trained runs as the package's models, each with a model card.
 
     .venv/bin/python scripts/ship_models.py [--val ../shared/data/lightfields/val/Begonia]
+    .venv/bin/python scripts/ship_models.py --only draft-n3 --front      # a rung, with its front rows
 
 For each (shipped name, run folder, N, weights file): copies runs/RUN/FILE.{safetensors,json}
 (FILE is ``model``, the run's latest weights, or ``best``, those of its highest validation) to
 recon/weights/NAME.*, measures the validation PSNR on the whole light field (noiseless,
 independent ψ, seed 0, Bayer RGGB — the quality-bar protocol) and writes docs/models/NAME.md.
+
+A model of a rung of the ladder (:data:`RUNGS`, docs/training.md) also has its time per 376×541
+light field measured (:func:`seconds_per_lightfield`) and written to its card. ``--front`` measures a model's rows of the speed–accuracy front with ``lfcam bench``'s
+settings (:func:`front_results`) and merges them into recon/weights/front.csv and its copy
+docs/results/bench.csv (:func:`merge_front`), the table ``--quality`` and ``--budget`` choose from.
 """
 from __future__ import annotations
 
 import argparse
 import csv
 import json
+import os
 import platform
 import shutil
+import statistics
 import time
+from datetime import datetime, timezone
 from pathlib import Path
 
 import torch
@@ -42,7 +51,11 @@ SHIPS = [  # shipped name, run, N it is validated at, weights file of the run ("
     ("cf-hqs-n2-noiseless", "cf-hqs-n2-real", 2, "best"),
     ("cf-hqs-n3-noiseless", "cf-hqs-n3-shear1", 3, "best"),
     ("ss-hqs-n1", "ss-hqs-n1", 1, "model"),
+    # the draft rung for N = 3: K = 2, F = 24, 3 layers, a loss on every iterate, distilled from cf-hqs-n3
+    ("draft-n3", "draft-n3", 3, "best"),
 ]
+# the rung of the model ladder a shipped model stands for, where it was made for one (docs/training.md)
+RUNGS = {"draft-n3": "draft"}
 # inference settings a model ships with (ModelConfig fields without parameters):
 # * self_ensemble 2: the output is averaged with that of the transposed problem (recon.symmetry),
 #   at twice the time: +0.15 dB on Begonia at N = 3, +0.1 dB on interpolated ψ with noise.
@@ -208,6 +221,120 @@ WARNINGS["cf-hqs-n1-noiseless"] = _NOISELESS_ONLY.format(
     "128×128 Begonia crop, docs/results/robustness.txt)")
 
 
+def recipe(run: str, card: dict, runs: Path = Path("runs")) -> dict:
+    """The card's ``recipe``: the config, the run it descends from (None: from scratch), the steps
+    and the teacher it was distilled from (None: not distilled)."""
+    link = read_lineage(runs / run)
+    teacher = card.get("teacher") or {}
+    return {"config": f"configs/{run}.toml", "parent": link["parent"] if link else None,
+            "steps": card.get("steps"), "teacher": teacher.get("model"),
+            "distill": teacher.get("distill")}
+
+
+def seconds_per_lightfield(model, n_shots: int, val: str, repeats: int = 3, threads: int = 1) -> dict:
+    """Seconds of one whole reconstruction of a 376×541 light field (the central 376×541 px of
+    ``val``'s 5×5 views: Begonia is 434×625) through ``recon.pipeline.run``, the call ``lfcam
+    reconstruct`` makes (ψ in the compact form a calibration is read in, the progress hooks of its
+    bar; no file read or written, as benchmarks/draft_timing.py), from N = ``n_shots`` noiseless
+    shots of independent ψ seed 0: one untimed run, then the medians of ``repeats`` of this
+    process's CPU time and of the wall time at ``threads`` torch threads; with the load average
+    before and after, and the PSNR on that crop."""
+    from lfio.calibration import CompactPsi
+    from recon import bench
+    from recon.methods import LearnedMethod
+    from recon.pipeline import Inputs, run
+
+    _, lf = bench.load_scene(val, bench.REFERENCE_SHAPE)
+    shots, psi = bench.simulate_shots(lf, n_shots)
+    inputs = Inputs(shots=shots, psi=CompactPsi.from_dense(psi))
+    method = LearnedMethod(model.eval(), "timed")
+    progress = lambda done, total: None   # noqa: E731  (the hooks lfcam reconstruct's bar adds)
+    torch.set_num_threads(threads)
+    load_before = os.getloadavg()[0]
+    rec = run(method, inputs, "cpu", 0, progress)
+    cpu, wall = [], []
+    for _ in range(repeats):
+        w, c = time.perf_counter(), time.process_time()
+        run(method, inputs, "cpu", 0, progress)
+        wall.append(time.perf_counter() - w)
+        cpu.append(time.process_time() - c)
+    U, V, H, W, _ = lf.shape
+    return {"cpu_s": round(statistics.median(cpu), 3), "wall_s": round(statistics.median(wall), 3),
+            "threads": threads, "repeats": repeats, "shape": [U, V, H, W], "n_shots": n_shots,
+            "psnr": round(psnr(rec, lf), 3), "load_average": [round(load_before, 1), round(os.getloadavg()[0], 1)],
+            "machine": bench.machine(), "measured": datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
+            "how": "recon.pipeline.run on the central 376×541 px of the validation light field, noiseless, "
+                   f"independent ψ seed 0, median of {repeats} after a warm-up (scripts/ship_models.py)"}
+
+
+# --- the shipped front (lfcam bench's table) --------------------------------------------------
+
+FRONT_FILES = (Path("recon/weights/front.csv"), Path("docs/results/bench.csv"))   # the table and its docs copy
+FRONT_SCENES = ("dead-leaves:1",)          # besides the validation light field, as in docs/benchmarks.md
+FRONT_SIZE = (48, 64)
+
+
+def front_results(name: str, n_shots: int, val: str, threads: int = 1, clock: str = "cpu"):
+    """``lfcam bench``'s results for the configurations of shipped model ``name`` at N = ``n_shots``
+    (:func:`recon.bench.configurations`: self-ensemble 1, 2, 8 with and without consistency steps,
+    its anytime iterates), measured as the shipped front was (docs/benchmarks.md: the central
+    48×64 px of ``val`` and of dead leaves seed 1, noiseless independent ψ seed 0, one warm-up,
+    ``threads`` torch threads, ``clock`` time)."""
+    from recon import bench
+
+    results = []
+    for spec in (val, *FRONT_SCENES):
+        scene, lf = bench.load_scene(spec, FRONT_SIZE)
+        shots, psi = bench.simulate_shots(lf, n_shots, seed=0)
+        bench.warm_up(shots, psi, threads)
+        for cfg in bench.configurations(n_shots):
+            if cfg.model == name:
+                results.append(bench.measure(cfg, shots, psi, lf, threads, scene=scene, clock=clock))
+    return results
+
+
+def merge_front(text: str, new, note: str) -> str:
+    """The bench table ``text`` (``# date, machine…`` comment lines, then the csv) with the results
+    ``new`` in place of the rows of the same scene, N and label (each new one after the last row
+    of its scene and N, where ``lfcam bench`` lists a model's rows after those of the models
+    before it), ``on_front`` recomputed (:func:`recon.bench.rows`), and the comment line ``note``
+    added after the others; a comment line that begins as ``note`` does up to its first ``(``
+    (the same model's earlier rows) is replaced."""
+    import io
+
+    from recon import bench
+
+    lines = text.splitlines()
+    comments = [ln for ln in lines if ln.startswith("#")]
+    old = bench.results_from_rows(csv.DictReader(io.StringIO("\n".join(ln for ln in lines if not ln.startswith("#")))))
+    key = lambda r: (r.scene, r.config.n_shots, r.config.label)   # noqa: E731
+    replaced = {key(r) for r in new}
+    merged = [r for r in old if key(r) not in replaced]
+    for r in new:
+        group = [i for i, m in enumerate(merged) if (m.scene, m.config.n_shots) == (r.scene, r.config.n_shots)]
+        merged.insert(group[-1] + 1 if group else len(merged), r)
+    stem = note.split("(")[0]
+    comments = [c for c in comments if not c.startswith(stem)] + [note]
+    out = io.StringIO()
+    w = csv.DictWriter(out, fieldnames=bench.CSV_COLUMNS)     # csv's \r\n, as recon.bench.write_csv writes
+    w.writeheader()
+    w.writerows(bench.rows(merged))
+    return "\n".join(comments) + "\n" + out.getvalue()
+
+
+def ship_front(name: str, n_shots: int, val: str) -> list:
+    """Measure ``name``'s front rows (:func:`front_results`) and merge them into :data:`FRONT_FILES`."""
+    from recon.bench import machine
+
+    results = front_results(name, n_shots, val)
+    date = datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+    note = f"# {name} rows (N = {n_shots}) added {date}, {machine()}, threads=1, clock=cpu, load {os.getloadavg()[0]:.1f}"
+    text = merge_front(FRONT_FILES[0].read_text(), results, note)
+    for path in FRONT_FILES:
+        path.write_text(text)
+    return results
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--val", default="../shared/data/lightfields/val/Begonia")
@@ -215,6 +342,9 @@ def main():
     ap.add_argument("--from-shipped", action="store_true",
                     help="keep the shipped weights (recon/weights/NAME.*) and re-measure them with the current "
                          "inference settings, instead of copying them from the run (whose files may have moved on)")
+    ap.add_argument("--front", action="store_true",
+                    help="also measure each model's rows of the shipped speed-accuracy front (lfcam bench's settings) "
+                         f"and merge them into {' and '.join(map(str, FRONT_FILES))}")
     a = ap.parse_args()
     torch.set_num_threads(1)
     WEIGHTS_DIR.mkdir(exist_ok=True)
@@ -247,7 +377,11 @@ def main():
         if not a.from_shipped:
             shutil.copy(weights, WEIGHTS_DIR / f"{name}.safetensors")
         meta["card"] = dict(card, shipped_as=name, validated_n_shots=n, val_psnr_begonia=round(val, 3),
-                            val_psnr_begonia_frame_excluded=round(val_inner, 3))
+                            val_psnr_begonia_frame_excluded=round(val_inner, 3), recipe=recipe(run, card))
+        timing = None
+        if name in RUNGS:
+            timing = seconds_per_lightfield(model, n, a.val)
+            meta["card"].update(rung=RUNGS[name], seconds_per_lf=timing)
         (WEIGHTS_DIR / f"{name}.json").write_text(json.dumps(meta, indent=2))
         cfg = model.config
         params = sum(p.numel() for p in model.parameters())
@@ -263,6 +397,21 @@ def main():
             lr += f", weights averaged with `optim.ema` = {optim['ema']:g}"
         inference_row = (f"| inference | {inference_text(settings)}: {val_plain:.2f} dB on Begonia without |\n"
                          if settings else "")
+        ladder_rows = ""
+        if timing:
+            ladder_rows = (f"| rung | **{RUNGS[name]}** of the model ladder (docs/training.md) |\n"
+                           f"| **time per light field** | **{timing['cpu_s']:.2f} s CPU** at one thread, {timing['wall_s']:.2f} s "
+                           f"wall ({timing['shape'][2]}×{timing['shape'][3]}, 5×5 views, N = {n}; {timing['how']}; "
+                           f"load average {timing['load_average'][0]:g}–{timing['load_average'][1]:g} on "
+                           f"{timing['machine']}, {timing['measured']}) |\n")
+        if card.get("teacher"):
+            t = card["teacher"]
+            ladder_rows += (f"| teacher | distilled from {t['model']} (its {t.get('self_ensemble', 1)}-member "
+                            f"self-ensemble): loss (1 − d)·L1(out, truth) + d·L1(out, teacher's), d = {t['distill']:g} "
+                            "(`optim.teacher`, `optim.distill`) |\n")
+        if card.get("anytime_loss"):
+            ladder_rows += ("| anytime loss | the loss on every iterate, equally weighted (`optim.anytime`): each "
+                            "V_k, k < K, is an output to use (`lfcam bench`'s anytime points) |\n")
         curve = "\n".join(f"| {r['step']} | {float(r['hours']):.2f} | {float(r['val_psnr']):.2f} |" for r in vals)
         (Path("docs/models") / f"{name}.md").write_text(f"""# Model card: {name}
 
@@ -273,11 +422,11 @@ def main():
 | inference cost | {gflop:.0f} GFLOP per 376×541 light field (convolutions) |
 | trained for | N = {card.get('n_shots')} shot(s), `{card.get('ccm')}` ψ, CFA {card.get('cfa')}, noise {card.get('noise')} |
 | data | {', '.join(card.get('train', []))} (5 real light fields, {views_text(card)}){data_text(card, src)} |
-| steps | {card.get('steps')} (batch {data['batch']}, {data['patch']}×{data['patch']} patches){'; ' + lineage(run) if lineage(run) else ''} |
+| steps | {card.get('steps')} (batch {data['batch']}, {data['patch']}×{data['patch']} patches){'; ' + lineage(run) if lineage(run) else '; from scratch'} |
 | wall time | {card.get('hours'):.2f} h of training |
 | hardware | one CPU thread ({platform.processor() or platform.machine()}), sharing a 2-core machine{bf16_note} |
 | recipe | configs/{run}.toml (L1, Adam β = (0.9, 0.98), ε = 1e-5, gradient values clipped to ±1, {lr}) |
-{WARNINGS.get(name, '')}{inference_row}| **validation PSNR** | **{val:.2f} dB** on Begonia (whole 5×5 light field, no crop, noiseless, independent ψ seed 0, N = {n}) |
+{WARNINGS.get(name, '')}{inference_row}{ladder_rows}| **validation PSNR** | **{val:.2f} dB** on Begonia (whole 5×5 light field, no crop, noiseless, independent ψ seed 0, N = {n}) |
 | without Begonia's 1-px frame | {val_inner:.2f} dB (a decoding artefact: first and last columns dark or dark on every other row; see docs/training.md) |
 
 Measured by `scripts/ship_models.py` ({val_s:.0f} s); rerun with `lfcam train configs/{run}.toml --resume`
@@ -288,6 +437,12 @@ to train further. Validation during training (N = {card.get('n_shots')}{' drawn 
 {curve}
 """)
         print(f"{name}: {val:.2f} dB at N = {n} ({card.get('steps')} steps, {card.get('hours'):.2f} h) -> recon/weights/{name}.safetensors")
+        if timing:
+            print(f"{name}: {timing['cpu_s']:.3f} s CPU, {timing['wall_s']:.3f} s wall per {timing['shape'][2]}x"
+                  f"{timing['shape'][3]} light field (1 thread, load {timing['load_average']})")
+        if a.front:
+            for r in ship_front(name, n, a.val):
+                print(f"front: {r.scene}, N = {n}, {r.config.label}: {r.psnr:.3f} dB, {r.seconds_per_lf:.3f} s per light field")
 
 
 if __name__ == "__main__":

@@ -144,3 +144,38 @@ def test_a_plan_restricted_to_hqs_tv_where_the_domain_check_chose_it(tmp_path, m
         pl = b.plan(3, 5 * 5 * 64 * 64, q, None, None, None, "hqs-tv: noise", probe=False, method="hqs-tv")
         assert pl.point.method == "hqs-tv" and pl.point.model is None
     assert b.plan(3, 5 * 5 * 64 * 64, "best", None, None, "cf-hqs-n3", "robust", probe=False).point.method != "hqs-tv"
+
+
+def test_the_shipped_draft_rung_at_n3_is_on_the_front_and_draft_is_the_fastest_within_the_margin():
+    from dataclasses import replace
+
+    from recon.domain import model_domain
+
+    pts = b.points(b.read_front(b.SHIPPED_FRONT), 3)
+    rung = next(p for p in pts if p.label == "draft-n3 ×1")
+    tv = [p for p in pts if p.method == "hqs-tv"]
+    # what standard and best were before the draft rung was shipped (docs/benchmarks.md)
+    before = {"cf-hqs-n3": ("cf-hqs-n3 ×1", "cf-hqs-n3 ×8"),                          # shots with noise
+              "cf-hqs-n3-noiseless": ("cf-hqs-n3-noiseless ×1", "cf-hqs-n3-noiseless ×8 +cons")}   # noiseless
+    for chosen, (standard, best) in before.items():
+        allowed = b.domain_filter(chosen, 3, lambda m: model_domain(m).noiseless)
+        fr = b.front(pts, allowed)
+        # faster than hqs-tv and every other learned ×1, better than min-norm: the rung is on the front
+        # (its output, or its anytime iterate k = 1 where that beats it: its card says anytime_loss)
+        assert any(p.model == "draft-n3" for p in fr) and all(rung.seconds_per_lf < p.seconds_per_lf for p in tv)
+        assert all(rung.seconds_per_lf < p.seconds_per_lf for p in pts if p.model and p.model != "draft-n3"
+                   and p.self_ensemble == 1 and not p.anytime)
+        assert rung.psnr > next(p for p in pts if p.method == "min-norm").psnr
+        q = {name: b.choose_quality(fr, name) for name in b.QUALITIES}
+        assert (q["standard"].label, q["best"].label) == (standard, best)
+        floor = q["best"].psnr - b.DRAFT_DB
+        assert q["draft"].psnr >= floor
+        assert not any(p.psnr >= floor and p.seconds_per_lf < q["draft"].seconds_per_lf for p in fr)
+        assert (q["draft"].model == "draft-n3") == any(p.model == "draft-n3" and p.psnr >= floor for p in fr)
+        # a draft-n3 within the margin of the best is the draft; best stays, standard (the knee between
+        # draft and best) may move along the front between them
+        lifted = [replace(p, psnr=floor + 0.1) if p is rung else p for p in pts]
+        fr = b.front(lifted, allowed)
+        lq = {name: b.choose_quality(fr, name) for name in b.QUALITIES}
+        assert lq["draft"].label == "draft-n3 ×1" and lq["best"].label == best
+        assert lq["draft"].seconds_per_lf < lq["standard"].seconds_per_lf < lq["best"].seconds_per_lf

@@ -73,3 +73,75 @@ def test_the_card_names_the_views_the_patches_came_from():
     assert "U(−1, 1) px per view step" in views_text({"angular_windows": True, "shear_max": 1.0})
     assert "50% of the patches refocused" in views_text({"shear_max": 1.0, "shear_prob": 0.5})
     assert "log-U(0.75, 1.33)" in views_text({"zoom_range": [0.75, 1.33]})
+
+
+def _table(rows):
+    """A bench table's text: a comment line, then the csv of ``rows`` (recon.bench.rows)."""
+    import csv
+    import io
+
+    from recon import bench
+    out = io.StringIO()
+    w = csv.DictWriter(out, fieldnames=bench.CSV_COLUMNS)
+    w.writeheader()
+    w.writerows(bench.rows(rows))
+    return "# 2026-01-01 00:00 UTC, some CPU, threads=1, clock=cpu\n" + out.getvalue()
+
+
+def test_front_rows_merge_in_place_of_the_models_earlier_rows_and_the_front_is_recomputed():
+    from recon.bench import Configuration, Result
+    from ship_models import merge_front
+
+    def res(scene, n, label, psnr, s, model=None):
+        return Result(Configuration(label, "cf-hqs" if model else "min-norm", model, 1 if model else None,
+                                    0 if model else None, None, n), psnr, 0.5, s / 100, s, scene, (5, 5, 48, 64), 1, "cpu")
+    old = [res("A", 3, "min-norm", 5.0, 0.4), res("A", 3, "big ×1", 32.0, 8.0, "big"),
+           res("B", 3, "min-norm", 7.0, 0.4), res("B", 3, "big ×1", 23.0, 8.0, "big"), res("A", 1, "min-norm", 4.0, 0.2)]
+    text = _table(old)
+    first, rest = text.split("\n", 1)
+    assert merge_front(text, [], "# none (N = 3)") == f"{first}\n# none (N = 3)\n{rest}"   # byte for byte
+    draft = [res("A", 3, "small ×1", 20.0, 1.0, "small"), res("B", 3, "small ×1", 16.0, 1.0, "small")]
+    once = merge_front(text, draft, "# small rows (N = 3) added today")
+    rows = read_csv_text(once)
+    assert [r["label"] for r in rows] == ["min-norm", "big ×1", "small ×1", "min-norm", "big ×1", "small ×1", "min-norm"]
+    assert [r["on_front"] for r in rows if r["label"] == "small ×1"] == ["1", "1"]   # faster than big, above min-norm
+    assert once.splitlines()[:2] == ["# 2026-01-01 00:00 UTC, some CPU, threads=1, clock=cpu",
+                                     "# small rows (N = 3) added today"]
+    # measured again (now slower than big and worse): replaced, not duplicated, and off the front
+    again = merge_front(once, [res("A", 3, "small ×1", 19.0, 9.0, "small")], "# small rows (N = 3) added later")
+    rows = read_csv_text(again)
+    assert [r["label"] for r in rows].count("small ×1") == 2
+    assert next(r for r in rows if r["scene"] == "A" and r["label"] == "small ×1")["on_front"] == "0"
+    assert [ln for ln in again.splitlines() if ln.startswith("#")][1:] == ["# small rows (N = 3) added later"]
+
+
+def read_csv_text(text):
+    """The rows of a bench table's text, comment lines skipped (as recon.bench.read_csv)."""
+    import csv
+    return list(csv.DictReader(ln for ln in text.splitlines() if not ln.startswith("#")))
+
+
+def test_the_shipped_draft_rung_loads_and_its_card_gives_its_time_and_validation():
+    import json
+
+    from recon.models import WEIGHTS_DIR, load_model
+    from ship_models import FRONT_FILES, RUNGS, SHIPS
+    assert ("draft-n3", "draft-n3", 3, "best") in SHIPS and RUNGS["draft-n3"] == "draft"
+    model = load_model("draft-n3")
+    assert (model.config.iterations, model.config.features, model.config.layers) == (2, 24, 3)
+    path = WEIGHTS_DIR / "draft-n3.safetensors"
+    assert path.stat().st_size < 1_000_000
+    card = json.loads(path.with_suffix(".json").read_text())["card"]
+    assert card["rung"] == "draft" and card["anytime_loss"] and card["n_shots"] == [3]
+    assert card["recipe"] == {"config": "configs/draft-n3.toml", "parent": None, "steps": card["steps"],
+                              "teacher": "cf-hqs-n3", "distill": 0.5}
+    t = card["seconds_per_lf"]
+    assert t["shape"] == [5, 5, 376, 541] and t["threads"] == 1 and t["repeats"] >= 3 and t["n_shots"] == 3
+    assert 0 < t["cpu_s"] <= t["wall_s"] * 1.05 and len(t["load_average"]) == 2
+    assert 5 < card["val_psnr_begonia"] < 40 and abs(card["val_psnr_begonia"] - card["val_psnr"]) < 0.05
+    # its rows in the shipped front, both scenes, N = 3 only, and the docs copy is the same table
+    text = (ROOT / FRONT_FILES[0]).read_text()
+    rows = [r for r in read_csv_text(text) if r["model"] == "draft-n3"]
+    assert {(r["scene"], r["n_shots"]) for r in rows} == {("Begonia", "3"), ("dead leaves 1", "3")}
+    assert any(ln.startswith("# draft-n3 rows (N = 3) added") for ln in text.splitlines())
+    assert (ROOT / FRONT_FILES[1]).read_text() == text
