@@ -13,10 +13,14 @@ restricted to what the domain check allows (:mod:`recon.domain`: no noiseless mo
 consistency steps unless it would pick the noiseless model itself), the Pareto front is taken
 (:func:`recon.bench.pareto_front`), and
 
-* ``draft``: the fastest front point within :data:`DRAFT_DB` of the most accurate;
+* ``draft``: a preview at the bench: the most accurate learned front point expected to take at
+  most :data:`DRAFT_SECONDS` per 376×541 light field on this machine (a draft rung such as
+  ``draft-n3``); where no learned point is that fast, the fastest front point within
+  :data:`DRAFT_DB` of the most accurate;
 * ``best``: the most accurate;
-* ``standard``: the knee of the front between those two (the point farthest from the chord
-  joining them in (log time, PSNR), each axis normalised to that span);
+* ``standard``: the knee of the front between the fastest point within :data:`DRAFT_DB` of the
+  most accurate and the most accurate (the point farthest from the chord joining them in
+  (log time, PSNR), each axis normalised to that span);
 * ``--budget S``: the most accurate point whose expected time is ≤ S seconds.
 
 Expected times are the table's ``seconds_per_lf`` (per 376×541×5×5 unknowns) scaled to the
@@ -33,7 +37,9 @@ from pathlib import Path
 from typing import Callable, Sequence
 
 QUALITIES = ("draft", "standard", "best")
-DRAFT_DB = 3.0                                   # draft: within this many dB of the best
+DRAFT_DB = 3.0                                   # the fast end of the standard span: within this many dB of the best
+DRAFT_SECONDS = 1.0                              # draft: at most this per 376×541 light field on this machine
+LEARNED_METHODS = ("cf-hqs", "ss-hqs")
 SHIPPED_FRONT = Path(__file__).parent / "weights" / "front.csv"
 VALIDATION_SCENE = "begonia"                     # the scene whose PSNR is "expected on validation"
 MEASURED_RATIO = 2.0                             # warn when measured/expected leaves [1/2, 2]
@@ -114,8 +120,10 @@ def front(pts: Sequence[Point], allowed: Callable[[Point], bool] = lambda p: Tru
     return [by_id[id(r)] for r in pareto_front(res, eligible=lambda r: True)]
 
 
-def choose_quality(fr: Sequence[Point], quality: str, draft_db: float = DRAFT_DB) -> Point:
-    """The point of front ``fr`` (fastest first, PSNR rising) for ``quality`` (see the module)."""
+def choose_quality(fr: Sequence[Point], quality: str, draft_db: float = DRAFT_DB, factor: float = 1.0,
+                   draft_seconds: float = DRAFT_SECONDS) -> Point:
+    """The point of front ``fr`` (fastest first, PSNR rising) for ``quality`` (see the module);
+    ``factor`` scales the front's times to this machine (as :func:`expected_seconds`)."""
     if quality not in QUALITIES:
         raise BudgetError(f"unknown quality {quality!r}; expected one of {', '.join(QUALITIES)}")
     if not fr:
@@ -125,7 +133,8 @@ def choose_quality(fr: Sequence[Point], quality: str, draft_db: float = DRAFT_DB
     if quality == "best":
         return best
     if quality == "draft":
-        return draft
+        quick = [p for p in fr if p.method in LEARNED_METHODS and p.seconds_per_lf * factor <= draft_seconds]
+        return max(quick, key=lambda p: (p.psnr, -p.seconds_per_lf)) if quick else draft
     span = [p for p in fr if draft.seconds_per_lf <= p.seconds_per_lf <= best.seconds_per_lf]
     if len(span) < 3:
         return span[-1] if len(span) == 2 else draft
@@ -270,7 +279,7 @@ def plan(n_shots: int, unknowns: int, quality: str | None, budget: float | None,
     if scaled and probe:
         factor, what = probe_factor(pts, n_shots)
         source += f", times x{factor:.2f} ({what})"
-    p = choose_budget(fr, budget, unknowns, factor) if budget is not None else choose_quality(fr, quality or "standard")
+    p = choose_budget(fr, budget, unknowns, factor) if budget is not None else choose_quality(fr, quality or "standard", factor=factor)
     return Plan(p, expected_seconds(p, unknowns, factor), source, domain_reason)
 
 

@@ -20,12 +20,20 @@ FRONT = [_p("fast", 10.0, 0.1), _p("a", 30.5, 5.0, "m"), _p("b", 32.0, 8.0, "m")
 def test_quality_levels_are_ordered_and_as_defined():
     q = {name: b.choose_quality(FRONT, name) for name in b.QUALITIES}
     assert q["best"].label == "d"
-    assert q["draft"].label == "a"             # fastest within 3 dB of 33.2
+    assert q["draft"].label == "a"             # no learned point within 1 s: the fastest within 3 dB of 33.2
     assert q["standard"].label == "b"          # the knee between a and d
     t = [q[n].seconds_per_lf for n in b.QUALITIES]
     p = [q[n].psnr for n in b.QUALITIES]
     assert t == sorted(t) and p == sorted(p)
     assert b.choose_quality(FRONT, "draft", draft_db=0.1).label == "d"
+    # a learned configuration within 1 s per light field on this machine is the draft (a preview), and
+    # the most accurate such one; standard and best do not move
+    rung = [_p("r1", 20.0, 0.5, "draft"), _p("r2", 21.0, 0.9, "draft")]
+    q = {name: b.choose_quality(rung + FRONT, name) for name in b.QUALITIES}
+    assert (q["draft"].label, q["standard"].label, q["best"].label) == ("r2", "b", "d")
+    assert b.choose_quality(rung + FRONT, "draft", factor=1.5).label == "r1"      # 0.9 s x 1.5 > 1 s
+    assert b.choose_quality(rung + FRONT, "draft", factor=3.0).label == "a"       # none fits: as before
+    assert b.choose_quality([_p("fast", 10.0, 0.1)] + FRONT[1:], "draft").label == "a"   # min-norm is no preview
     with pytest.raises(b.BudgetError):
         b.choose_quality([], "best")
 
@@ -90,10 +98,16 @@ def test_cli_quality_draft_and_budget_on_a_tiny_session(tmp_path, capsys, monkey
     assert main(["simulate", "dead-leaves:0:32x40", "--shots", "3", "--out", str(s)]) == 0
     cal = str(s / "truth" / "calibration.npz")
     capsys.readouterr()
-    assert main(["reconstruct", str(s), "--calibration", cal, "--quality", "draft", "--out", str(tmp_path / "r"),
+    assert main(["reconstruct", str(s), "--calibration", cal, "--quality", "standard", "--out", str(tmp_path / "r"),
                  "--no-progress", "--format", "npz"]) == 0
     out = capsys.readouterr()
-    assert "--quality draft: cf-hqs-n3 ×1" in out.err and "dB on validation (Begonia, N = 3)" in out.err
+    assert "--quality standard: cf-hqs-n3" in out.err and "dB on validation (Begonia, N = 3)" in out.err
+    assert "measured" in out.out and (tmp_path / "r" / "lightfield.npz").is_file()
+    # the shipped front read as this machine's own (no timing probe): the draft rung within 1 s
+    assert main(["reconstruct", str(s), "--calibration", cal, "--quality", "draft", "--front", str(b.SHIPPED_FRONT),
+                 "--out", str(tmp_path / "rd"), "--no-progress", "--format", "npz"]) == 0
+    out = capsys.readouterr()
+    assert "--quality draft: draft-n3" in out.err and "dB on validation (Begonia, N = 3)" in out.err
     assert "measured" in out.out and (tmp_path / "r" / "lightfield.npz").is_file()
     assert main(["reconstruct", str(s), "--calibration", cal, "--budget", "1e-6", "--out",
                  str(tmp_path / "r2")]) == 2
@@ -146,8 +160,7 @@ def test_a_plan_restricted_to_hqs_tv_where_the_domain_check_chose_it(tmp_path, m
     assert b.plan(3, 5 * 5 * 64 * 64, "best", None, None, "cf-hqs-n3", "robust", probe=False).point.method != "hqs-tv"
 
 
-def test_the_shipped_draft_rung_at_n3_is_on_the_front_and_draft_is_the_fastest_within_the_margin():
-    from dataclasses import replace
+def test_the_shipped_draft_rung_at_n3_is_on_the_front_and_is_the_draft():
 
     from recon.domain import model_domain
 
@@ -168,14 +181,7 @@ def test_the_shipped_draft_rung_at_n3_is_on_the_front_and_draft_is_the_fastest_w
         assert rung.psnr > next(p for p in pts if p.method == "min-norm").psnr
         q = {name: b.choose_quality(fr, name) for name in b.QUALITIES}
         assert (q["standard"].label, q["best"].label) == (standard, best)
-        floor = q["best"].psnr - b.DRAFT_DB
-        assert q["draft"].psnr >= floor
-        assert not any(p.psnr >= floor and p.seconds_per_lf < q["draft"].seconds_per_lf for p in fr)
-        assert (q["draft"].model == "draft-n3") == any(p.model == "draft-n3" and p.psnr >= floor for p in fr)
-        # a draft-n3 within the margin of the best is the draft; best stays, standard (the knee between
-        # draft and best) may move along the front between them
-        lifted = [replace(p, psnr=floor + 0.1) if p is rung else p for p in pts]
-        fr = b.front(lifted, allowed)
-        lq = {name: b.choose_quality(fr, name) for name in b.QUALITIES}
-        assert lq["draft"].label == "draft-n3 ×1" and lq["best"].label == best
-        assert lq["draft"].seconds_per_lf < lq["standard"].seconds_per_lf < lq["best"].seconds_per_lf
+        # the draft is the most accurate learned point within 1 s per light field: a draft-n3 point
+        quick = [p for p in fr if p.method in b.LEARNED_METHODS and p.seconds_per_lf <= b.DRAFT_SECONDS]
+        assert q["draft"].model == "draft-n3" and q["draft"].psnr == max(p.psnr for p in quick)
+        assert q["draft"].seconds_per_lf < q["standard"].seconds_per_lf < q["best"].seconds_per_lf
