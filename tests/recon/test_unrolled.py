@@ -177,7 +177,7 @@ def test_a_deepened_model_adds_data_steps_at_mu_max_and_can_learn_its_new_priors
     assert torch.allclose(out, expected, atol=1e-5)
     for k in (2, 3):                # the new priors are copies of the last trained one
         assert torch.equal(deep.prox[k].residual.convs[0].weight[:6], shallow.prox[1].residual.convs[0].weight)
-    assert float(deep.prox[3].delta) == 0 and float(deep.mu[3]) == MU_MAX
+    assert float(deep.prox[3].delta.detach()) == 0 and float(deep.mu[3].detach()) == MU_MAX
     # δ of the new iterations gets a gradient at once: their priors can be turned on
     deep(shots, psi, clip=False).abs().mean().backward()
     assert deep.prox[3].delta.grad.abs() > 0
