@@ -115,8 +115,9 @@ def main():
                   f"peak RSS {r['peak_gb']:.2f} GB", flush=True)
             rows.append(dict(method="shipped 2000x3000 tiled", n_shots=n, **r))
     if a.json:
+        rounded = [{k: round(v, 4) if isinstance(v, float) else v for k, v in r.items()} for r in rows]
         with open(a.json, "w") as f:
-            json.dump(rows, f, indent=1)
+            json.dump({"date": time.strftime("%Y-%m-%d"), "threads": a.threads, "rows": rounded}, f, indent=1)
 
 
 if __name__ == "__main__":
