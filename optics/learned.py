@@ -192,6 +192,18 @@ class LearnedOptics(nn.Module):
         """Kozachenko–Leonenko entropy (nats) of 𝒟 on ``n`` fresh samples."""
         return kozachenko_leonenko_entropy(self.mask((n,), generator))
 
+    def psi_sum(self, views: tuple[int, int], samples: int = 1 << 16) -> float:
+        """The expected Σ_{u,v,c} ψ per pixel and shot of a draw of these optics:
+        ``U·V · Σ_c mean_tile(CFA_c) · E[m_c]``, with E[m] from ``samples`` samples of 𝒟 (seed 0).
+
+        Every CCM model gives a ψ element the expectation CFA × E[m] (the view interpolation takes
+        convex combinations of mask pixels), so this is the scale at which a network trained with
+        these optics saw ψ. Bayer × U(0, 1) has U·V·(1 · 1/2) = U·V/2."""
+        with torch.no_grad():
+            per_colour = self.mask((samples,), torch.Generator().manual_seed(0)).double().mean(0)   # [3]
+            tile = self.cfa.tile.detach().double().mean(dim=(0, 1))                                  # [3]
+            return float(views[0] * views[1] * (tile * per_colour.to(tile.device)).sum())
+
     def transmittance(self) -> dict[str, float]:
         """Mean transmittance of the CFA, of 𝒟 and of both together, per pixel and colour (Bayer ×
         uniform: 1/3 · 1/2 = 1/6), the latter with 𝒟's per-colour means (4096 samples, seed 0)."""

@@ -58,6 +58,7 @@ class AdaptiveMethod:
         if learned.model.config.self_ensemble != 1:
             raise ValueError("adaptive compute runs one pass per tile: self-ensemble must be 1")
         self.model = learned.model
+        self.psi_scale = learned.psi_scale          # learned optics: their own ψ scale (recon.pipeline.model_scale)
         self.name = f"{learned.name} adaptive<{threshold:g}"
         self.threshold = threshold
         self.min_iterations = min_iterations
@@ -73,6 +74,8 @@ class AdaptiveMethod:
         return 1.0 - sum(self.used) / (K * len(self.used)) if self.used else 0.0
 
     def __call__(self, shots: torch.Tensor, psi: torch.Tensor) -> torch.Tensor:
+        if self.psi_scale != 1.0:
+            shots, psi = shots * self.psi_scale, psi * self.psi_scale
         op = SensingOperator(psi)
         with torch.no_grad():
             V_prev, k = None, 0

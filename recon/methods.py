@@ -14,17 +14,25 @@ from recon.symmetry import check_ensemble_size
 
 
 class LearnedMethod:
+    """An unrolled network as a method. ψ and the shots come at the reference scale
+    (:func:`recon.pipeline.training_scale`); a model trained with learned optics gets both
+    multiplied by ``psi_scale`` (:func:`recon.pipeline.model_scale`), the scale it was trained at."""
+
     def __init__(self, model, name: str):
+        from recon.pipeline import model_scale
+
         self.model = model
         self.name = name
+        self.psi_scale = model_scale(model)
 
     @property
     def margin(self) -> int:
         return self.model.receptive_radius     # follows changes of the model's settings
 
     def __call__(self, shots: torch.Tensor, psi: torch.Tensor) -> torch.Tensor:
+        k = self.psi_scale
         with torch.no_grad():
-            return self.model(shots, psi)
+            return self.model(shots, psi) if k == 1.0 else self.model(shots * k, psi * k)
 
 
 def make_method(method: str, n_shots: int, model: str | None = None, device: str = "cpu",

@@ -29,10 +29,34 @@ class Inputs:
     meta: dict = field(default_factory=dict)
 
 
-def training_scale(psi: np.ndarray, exposure_scale: np.ndarray) -> float:
-    """The factor that gives ψ the mean light throughput of the training distribution.
+def reference_psi_sum(views: tuple[int, int]) -> float:
+    """U·V/2: the mean over pixels of Σ_{u,v,c} ψ per shot of U(0, 1) × Bayer CFA, the reference
+    scale at which :func:`load_inputs` hands ψ and the shots on (the fixed optics' training scale)."""
+    return views[0] * views[1] / 2
 
-    Training draws ψ = U(0, 1) × Bayer CFA: per pixel and shot Σ_{u,v,c} ψ has mean U·V/2.
+
+def model_scale(model) -> float:
+    """The factor from the reference scale (:func:`reference_psi_sum`) to the ψ scale ``model``
+    (an :class:`~recon.unrolled.UnrolledHQS`) was trained at.
+
+    1 for fixed optics. A model trained with learned optics (``model.optics``,
+    :mod:`optics.learned`) saw ψ drawn at its optics' own scale, whose Σψ is
+    :meth:`~optics.learned.LearnedOptics.psi_sum` (a learned CFA passes another share of the light
+    than Bayer's 1/3): the factor is that over U·V/2. The network is not invariant to the scale of
+    ψ and the shots together (its data steps weigh ‖ΨV − I‖² against μ_k‖V − Z‖²)."""
+    optics = getattr(model, "optics", None)
+    if optics is None:
+        return 1.0
+    views = tuple(model.config.views)
+    return optics.psi_sum(views) / reference_psi_sum(views)
+
+
+def training_scale(psi: np.ndarray, exposure_scale: np.ndarray) -> float:
+    """The factor that gives ψ the mean light throughput of the reference scale.
+
+    Fixed-optics training draws ψ = U(0, 1) × Bayer CFA: per pixel and shot Σ_{u,v,c} ψ has mean
+    U·V/2 (:func:`reference_psi_sum`); a model trained with learned optics takes ψ from there to its
+    own scale (:func:`model_scale`, applied by :class:`recon.methods.LearnedMethod`).
     ``psi [N, U, V, H, W, 3]``; ``exposure_scale [N]`` multiplies each shot's ψ.
     """
     U, V = psi.shape[1:3]
@@ -42,7 +66,7 @@ def training_scale(psi: np.ndarray, exposure_scale: np.ndarray) -> float:
     mean_sum = float(np.mean(per_shot * exposure_scale))
     if not mean_sum > 0:
         raise calib_io.CalibrationError("the calibration's psi is zero everywhere")
-    return (U * V / 2) / mean_sum
+    return reference_psi_sum((U, V)) / mean_sum
 
 
 def load_inputs(session_dir: str | Path, calibration_path: str | Path, verify: bool = True) -> Inputs:
@@ -74,7 +98,8 @@ def load_inputs(session_dir: str | Path, calibration_path: str | Path, verify: b
     cal_gain = float(cal.meta.get("gain", 1.0))
     scale = np.array([f.exposure * f.gain / (cal.exposure * cal_gain) for f in firsts], np.float32)
     # I = ΨL is unchanged by scaling I and Ψ together; the networks were trained on ψ of a given
-    # scale (U(0, 1) × Bayer), so bring the camera's ψ to that scale.
+    # scale (U(0, 1) × Bayer; learned optics: their own, which LearnedMethod takes it on to), so
+    # bring the camera's ψ to that scale.
     s = training_scale(cal.psi, scale)
     psi = cal.psi   # scaled in place: for a 2000×3000 sensor ψ is N × 0.6 GB compact (1.8 GB dense)
     values = psi.values if isinstance(psi, calib_io.CompactPsi) else psi

@@ -122,3 +122,18 @@ def test_transmittance_of_bayer_like_tile_and_uniform_mask():
     t = opt.transmittance()
     assert abs(t["cfa"] - 1 / 3) < 1e-6 and 0 < t["mask"] < 1
     assert abs(t["device"] - t["mask"] / 3) < 0.05
+
+
+@pytest.mark.parametrize("ccm", ["independent", "interpolated"])
+def test_psi_sum_is_the_mean_throughput_of_a_draw(ccm):
+    """psi_sum: the expected Σ_{u,v,c} ψ per pixel and shot (the scale training sees ψ at)."""
+    opt = LearnedOptics(ccm, seed=3)
+    opt.mask.fit_uniform_(30, seed=3)
+    psi = opt.psi(2, (3, 3), (32, 32), torch.Generator().manual_seed(1)).detach()
+    drawn = float(psi.sum(dim=(1, 2, 5)).mean())
+    assert abs(opt.psi_sum((3, 3)) / drawn - 1) < 0.03, (opt.psi_sum((3, 3)), drawn)
+    with torch.no_grad():
+        opt.cfa.tile.copy_(cfa_mod.bayer((4, 4)))
+    # Bayer: one colour per pixel, so U·V·E[m] averaged over the colours' shares (1/4, 1/2, 1/4)
+    m = opt.mask((1 << 16,), torch.Generator().manual_seed(0)).detach().mean(0)
+    assert opt.psi_sum((3, 3)) == pytest.approx(9 * float(m[0] / 4 + m[1] / 2 + m[2] / 4), rel=1e-5)
