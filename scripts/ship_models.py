@@ -53,9 +53,11 @@ SHIPS = [  # shipped name, run, N it is validated at, weights file of the run ("
     ("ss-hqs-n1", "ss-hqs-n1", 1, "model"),
     # the draft rung for N = 3: K = 2, F = 24, 3 layers, a loss on every iterate, distilled from cf-hqs-n3
     ("draft-n3", "draft-n3", 3, "best"),
+    # the draft rung for N = 1: the same recipe, distilled from cf-hqs-n1
+    ("draft-n1", "draft-n1", 1, "best"),
 ]
 # the rung of the model ladder a shipped model stands for, where it was made for one (docs/training.md)
-RUNGS = {"draft-n3": "draft"}
+RUNGS = {"draft-n3": "draft", "draft-n1": "draft"}
 # inference settings a model ships with (ModelConfig fields without parameters):
 # * self_ensemble 2: the output is averaged with that of the transposed problem (recon.symmetry),
 #   at twice the time: +0.15 dB on Begonia at N = 3, +0.1 dB on interpolated ψ with noise.

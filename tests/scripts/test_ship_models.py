@@ -1,6 +1,8 @@
 import sys
 from pathlib import Path
 
+import pytest
+
 from recon.train import record_lineage
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -121,27 +123,28 @@ def read_csv_text(text):
     return list(csv.DictReader(ln for ln in text.splitlines() if not ln.startswith("#")))
 
 
-def test_the_shipped_draft_rung_loads_and_its_card_gives_its_time_and_validation():
+@pytest.mark.parametrize("name, n, teacher", [("draft-n3", 3, "cf-hqs-n3"), ("draft-n1", 1, "cf-hqs-n1")])
+def test_the_shipped_draft_rung_loads_and_its_card_gives_its_time_and_validation(name, n, teacher):
     import json
 
     from recon.models import WEIGHTS_DIR, load_model
     from ship_models import FRONT_FILES, RUNGS, SHIPS
-    assert ("draft-n3", "draft-n3", 3, "best") in SHIPS and RUNGS["draft-n3"] == "draft"
-    model = load_model("draft-n3")
+    assert (name, name, n, "best") in SHIPS and RUNGS[name] == "draft"
+    model = load_model(name)
     assert (model.config.iterations, model.config.features, model.config.layers) == (2, 24, 3)
-    path = WEIGHTS_DIR / "draft-n3.safetensors"
+    path = WEIGHTS_DIR / f"{name}.safetensors"
     assert path.stat().st_size < 1_000_000
     card = json.loads(path.with_suffix(".json").read_text())["card"]
-    assert card["rung"] == "draft" and card["anytime_loss"] and card["n_shots"] == [3]
-    assert card["recipe"] == {"config": "configs/draft-n3.toml", "parent": None, "steps": card["steps"],
-                              "teacher": "cf-hqs-n3", "distill": 0.5}
+    assert card["rung"] == "draft" and card["anytime_loss"] and card["n_shots"] == [n]
+    assert card["recipe"] == {"config": f"configs/{name}.toml", "parent": None, "steps": card["steps"],
+                              "teacher": teacher, "distill": 0.5}
     t = card["seconds_per_lf"]
-    assert t["shape"] == [5, 5, 376, 541] and t["threads"] == 1 and t["repeats"] >= 3 and t["n_shots"] == 3
+    assert t["shape"] == [5, 5, 376, 541] and t["threads"] == 1 and t["repeats"] >= 3 and t["n_shots"] == n
     assert 0 < t["cpu_s"] <= t["wall_s"] * 1.05 and len(t["load_average"]) == 2
     assert 5 < card["val_psnr_begonia"] < 40 and abs(card["val_psnr_begonia"] - card["val_psnr"]) < 0.05
-    # its rows in the shipped front, both scenes, N = 3 only, and the docs copy is the same table
+    # its rows in the shipped front, both scenes, its N only, and the docs copy is the same table
     text = (ROOT / FRONT_FILES[0]).read_text()
-    rows = [r for r in read_csv_text(text) if r["model"] == "draft-n3"]
-    assert {(r["scene"], r["n_shots"]) for r in rows} == {("Begonia", "3"), ("dead leaves 1", "3")}
-    assert any(ln.startswith("# draft-n3 rows (N = 3) added") for ln in text.splitlines())
+    rows = [r for r in read_csv_text(text) if r["model"] == name]
+    assert {(r["scene"], r["n_shots"]) for r in rows} == {("Begonia", str(n)), ("dead leaves 1", str(n))}
+    assert any(ln.startswith(f"# {name} rows (N = {n}) added") for ln in text.splitlines())
     assert (ROOT / FRONT_FILES[1]).read_text() == text
