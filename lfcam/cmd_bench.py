@@ -22,7 +22,8 @@ shipped Begonia crop). Default: dead-leaves:1 and sample, both at --size (centre
 
 Writes into --out: bench.csv (first line "# date, machine, threads"), bench.json,
 speed_accuracy.png (PSNR against seconds per light field, log x, colour = method, marker = N,
-Pareto front per N) and bench.html (the chart, the table and what it means; open it in a browser).
+Pareto front per N, the model ladder draft -> standard -> best of each N at the models' shipped
+settings, and each model's anytime curve V_1 .. V_K) and bench.html (the chart, the table and what it means; open it in a browser).
 
     lfcam bench --quick --out bench_out
     lfcam bench ../shared/data/lightfields/val/Begonia dead-leaves:1 --size 48x64 --threads 1 --out b

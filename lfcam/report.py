@@ -173,7 +173,7 @@ def results_table(results) -> str:
         for r in sorted(g, key=lambda r: r.seconds_per_lf):
             mark = "*" if id(r) in front else ("·" if r.config.anytime else " ")
             lines.append(f"{mark} {r.config.label:<34} {r.psnr:>6.2f}dB {r.epi_ssim:>9.4f} {r.seconds_per_lf:>9.2f}")
-    lines.append("\n* on the Pareto front   · anytime iterate (not trained as an output; off the front)")
+    lines.append("\n* on the Pareto front   · anytime iterate V_k off the front (not trained as an output, or beaten)")
     return "\n".join(lines)
 
 
@@ -193,7 +193,10 @@ def bench_html(results, chart: bytes | str | Path | None, threads: int) -> str:
     if chart is not None:
         parts.append(f"<figure>{img_tag(chart, 'speed against accuracy chart')}<figcaption>PSNR against seconds per "
                      "light field (log scale). Colour: method; marker: N; black step line: the Pareto front of each N "
-                     "(no configuration is both faster and more accurate than a point on it).</figcaption></figure>")
+                     "(no configuration is both faster and more accurate than a point on it); thick grey line through "
+                     "ringed points: the model ladder draft → standard → best, each model at its shipped settings; "
+                     "thin lines: each unrolled model's anytime curve, its iterates V_1 … V_K stopped after k "
+                     "iterations, into its own output (hollow: not trained as outputs).</figcaption></figure>")
     claims = claim_lines(results)
     if claims:
         parts.append("<h2>Do the learned configurations on the front beat hqs-tv?</h2><ul>"

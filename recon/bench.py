@@ -9,7 +9,9 @@ it; the time is also given per light field of the paper's size, 376×541 pixels 
 the pixel count (per-pixel data steps, convolutions, TV sweeps).
 
 :func:`pareto_front` keeps the configurations no other one beats in both speed and PSNR;
-:func:`write_csv` and :func:`plot_speed_accuracy` write the table and the chart.
+:func:`write_csv` and :func:`plot_speed_accuracy` write the table and the chart, which also draws
+the model ladder of each N (:func:`ladder`: draft, standard and best, each model at its shipped
+settings) and each model's anytime curve (:func:`anytime_curves`).
 
 Anytime points: an unrolled model stopped after k < K iterations (``UnrolledHQS.stop_after``)
 gives an output V_k. Such an output is only a method to use if the model was trained with a loss
@@ -349,6 +351,65 @@ def groups(results: Iterable[Result]) -> dict[tuple[str, int], list[Result]]:
     return out
 
 
+# --- the model ladder and the anytime curves (what the chart draws besides the points) --------
+
+LADDER = ("draft", "standard", "best")
+
+
+def ladder_models(n_shots: int) -> dict[str, str]:
+    """The shipped model of each rung of the model ladder for N (docs/training.md), draft to best:
+    the draft rung ``draft-nN`` (a preview within ``recon.budget.DRAFT_SECONDS``), the robust
+    default ``cf-hqs-nN`` (standard) and the noiseless specialist ``cf-hqs-nN-noiseless`` (best)."""
+    N = n_shots
+    return {"draft": f"draft-n{N}", "standard": f"cf-hqs-n{N}", "best": f"cf-hqs-n{N}-noiseless"}
+
+
+def shipped_setting(model: str) -> tuple[int, int] | None:
+    """(self-ensemble, consistency steps) that shipped ``model`` runs with unless told otherwise
+    (its config beside the weights); None for a model that is not shipped."""
+    from recon.models import ModelError
+
+    try:
+        cfg = _model_json(model)["config"]
+    except (ModelError, OSError, KeyError, ValueError):
+        return None
+    return int(cfg.get("self_ensemble", 1)), int(cfg.get("consistency_steps", 0))
+
+
+def ladder(g: Sequence[Result]) -> list[tuple[str, Result]]:
+    """The rungs of the model ladder measured in ``g`` (the results of one scene and N), draft
+    first: for each rung of :func:`ladder_models` whose model is shipped and measured, its row at
+    the model's shipped settings (:func:`shipped_setting`: its own self-ensemble and consistency
+    steps, all K iterations), the configuration ``lfcam reconstruct --model`` runs."""
+    if not g:
+        return []
+    out = []
+    for rung, model in ladder_models(g[0].config.n_shots).items():
+        setting = shipped_setting(model)
+        row = next((r for r in g if r.config.model == model and r.config.iterations is None
+                    and (r.config.self_ensemble, r.config.consistency_steps) == setting), None)
+        if setting is not None and row is not None:
+            out.append((rung, row))
+    return out
+
+
+def anytime_curves(g: Sequence[Result]) -> dict[str, list[Result]]:
+    """Per model with anytime iterates in ``g`` (one scene and N): the results V_1 … V_{K−1} by k,
+    then V_K, the model's output at self-ensemble 1 without consistency steps where ``g`` has it:
+    what stopping the model after k iterations gives, ending at its full output."""
+    out: dict[str, list[Result]] = {}
+    for r in g:
+        if r.config.anytime:
+            out.setdefault(r.config.model, []).append(r)
+    for model, chain in out.items():
+        chain.sort(key=lambda r: r.config.iterations)
+        full = next((r for r in g if r.config.model == model and r.config.iterations is None
+                     and r.config.self_ensemble == 1 and not r.config.consistency_steps), None)
+        if full is not None:
+            chain.append(full)
+    return out
+
+
 def machine() -> str:
     """The CPU model (from /proc/cpuinfo) and its core count, e.g. ``AMD EPYC, 2 cores``."""
     model = platform.processor() or platform.machine()
@@ -448,23 +509,33 @@ def _short(r: Result) -> str:
     return r.config.label.replace("cf-hqs-", "").replace("ss-hqs-", "ss-")
 
 
-def plot_speed_accuracy(results: Sequence[Result], path: str | Path, title: str | None = None) -> None:
+def plot_speed_accuracy(results: Sequence[Result], path: str | Path, title: str | None = None) -> dict:
     """PSNR against seconds per light field (log x): one panel per scene (rows) and N (columns);
     colour = method, marker = N, a label per point, the Pareto front as a step line (points on it
-    outlined). Anytime iterates not eligible for the front are drawn small and hollow, joined per
-    model and labelled once (k = 1…K−1)."""
+    outlined). Drawn over the points:
+
+    * the model ladder (:func:`ladder`): draft → standard → best of that N, each model at its
+      shipped settings, ringed, joined by a thick grey line and named by its rung;
+    * the anytime curves (:func:`anytime_curves`): each model's iterates V_1 … V_{K−1} as a thin
+      line into its full output V_K. Iterates of a model trained with a loss on each (its card's
+      ``anytime_loss``) are filled and may be on the front; the others are hollow, labelled once
+      (k = 1…K−1) and kept off it.
+
+    Returns what each panel drew, by (scene, N): ``ladder`` [(rung, result)], ``curves``
+    {model: [results]}, ``front`` [results], ``lines`` {``ladder`` / ``anytime:MODEL``: (xs, ys)
+    as plotted}."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     from matplotlib.lines import Line2D
 
-    from lfio.atomic import atomic_path
-
     scenes = list(dict.fromkeys(r.scene for r in results))
     shots = sorted({r.config.n_shots for r in results})
     by = groups(results)
-    fig, axes = plt.subplots(len(scenes), len(shots), figsize=(6.4 * len(shots), 5.0 * len(scenes) + 0.7),
+    legend_h = 0.95
+    fig, axes = plt.subplots(len(scenes), len(shots), figsize=(6.4 * len(shots), 5.0 * len(scenes) + legend_h),
                              squeeze=False)
+    drawn: dict[tuple[str, int], dict] = {}
     for row, scene in enumerate(scenes):
         for col, N in enumerate(shots):
             ax = axes[row][col]
@@ -472,7 +543,7 @@ def plot_speed_accuracy(results: Sequence[Result], path: str | Path, title: str 
             if not g:
                 ax.axis("off")
                 continue
-            _panel(ax, g, N)
+            drawn[(scene, N)] = _panel(ax, g, N)
             H, W = g[0].shape[2:4]
             ax.set_title(f"{scene}, N = {N} ({H}×{W} px crop)", fontsize=10)
     handles = [Line2D([], [], ls="", marker="o", color=c, label=m) for m, c in METHOD_COLOURS.items()
@@ -481,22 +552,46 @@ def plot_speed_accuracy(results: Sequence[Result], path: str | Path, title: str 
                 for N in shots]
     handles.append(Line2D([], [], color="black", alpha=0.5, marker="o", mfc="white", mec="black",
                           label="Pareto front"))
+    if any(d["ladder"] for d in drawn.values()):
+        handles.append(Line2D([], [], color="black", alpha=0.3, lw=2.4, marker="o", ms=10, mfc="none", mec="black",
+                              label="model ladder draft → standard → best (each model at its shipped settings)"))
     if any(r.config.anytime for r in results):
-        handles.append(Line2D([], [], ls=":", color="black", marker="o", ms=4, mfc="none",
-                              label="anytime iterates k < K (not trained as outputs; off the front)"))
-    fig.legend(handles=handles, loc="lower center", ncol=len(handles), fontsize=8, frameon=False)
+        handles.append(Line2D([], [], color="black", lw=0.6, marker="o", ms=4, mfc="none", alpha=0.7,
+                              label="anytime curve V_1 … V_K into the model's output (hollow: not trained as outputs, "
+                                    "off the front)"))
+        if any(r.config.anytime and front_eligible(r) for r in results):
+            handles.append(Line2D([], [], color="black", lw=0.6, marker="o", ms=5, alpha=0.7,
+                                  label="iterate trained as an output (anytime loss): on the front when not beaten"))
+    fig.legend(handles=handles, loc="lower center", ncol=math.ceil(len(handles) / 2), fontsize=8, frameon=False)
     r0 = results[0] if results else None
     clock = "CPU time" if r0 is not None and r0.clock == "cpu" else "wall-clock time"
     fig.suptitle(title or f"Speed against accuracy — {machine()}, {r0.threads if r0 else 1} thread(s), {clock}",
                  fontsize=11)
-    fig.tight_layout(rect=(0, 0.7 / fig.get_figheight(), 1, 1 - 0.35 / fig.get_figheight()))
-    with atomic_path(Path(path), suffix=".png") as tmp:
-        fig.savefig(tmp, dpi=110)
+    fig.tight_layout(rect=(0, legend_h / fig.get_figheight(), 1, 1 - 0.35 / fig.get_figheight()))
+    _save_png(fig, path)
     plt.close(fig)
+    return drawn
 
 
-def _panel(ax, g: Sequence[Result], N: int) -> None:
-    """One scene and N: the points, the anytime chains, the front, the labels, the axes."""
+def _save_png(fig, path: str | Path, dpi: int = 110) -> None:
+    """``fig`` as a PNG of 256 colours (a chart of flat colours and text: about 0.4 of the RGBA size)."""
+    import io
+
+    from PIL import Image
+
+    from lfio.atomic import atomic_path
+
+    buf = io.BytesIO()
+    fig.savefig(buf, dpi=dpi, format="png")
+    buf.seek(0)
+    img = Image.open(buf).convert("RGB").quantize(colors=256, method=Image.Quantize.MEDIANCUT)
+    with atomic_path(Path(path), suffix=".png") as tmp:
+        img.save(tmp, format="PNG", optimize=True)
+
+
+def _panel(ax, g: Sequence[Result], N: int) -> dict:
+    """One scene and N: the points, the anytime curves, the ladder, the front, the labels, the axes.
+    Returns what it drew (see :func:`plot_speed_accuracy`)."""
     mk = N_MARKERS.get(N, "x")
     shown = [r for r in g if front_eligible(r)]
     floor = _axis_floor(shown)
@@ -506,37 +601,49 @@ def _panel(ax, g: Sequence[Result], N: int) -> None:
 
     front = pareto_front(g)
     on = {id(r) for r in front}
+    lines: dict[str, tuple[list[float], list[float]]] = {}
     if front:
         ax.step([r.seconds_per_lf for r in front], [y(r) for r in front], where="post",
                 color="black", lw=1.0, alpha=0.5, zorder=1)
-    chains: dict[str, list[Result]] = {}
-    for r in g:
-        if not front_eligible(r):
-            chains.setdefault(r.config.model, []).append(r)
-            continue
+    for r in shown:
         ax.scatter(r.seconds_per_lf, y(r), marker=mk, s=60 if id(r) in on else 34,
                    color=METHOD_COLOURS.get(r.config.method, "black"),
                    edgecolor="black" if id(r) in on else "none", linewidth=1.0, zorder=3)
-    for chain in chains.values():
-        chain.sort(key=lambda r: r.config.iterations)
+    curves = anytime_curves(g)
+    for model, chain in curves.items():
         c = METHOD_COLOURS.get(chain[0].config.method, "black")
-        ax.plot([r.seconds_per_lf for r in chain], [y(r) for r in chain], ls=":", lw=0.7, color=c, alpha=0.6,
-                marker=mk, ms=3.5, mfc="none", zorder=2)
+        xs, ys = [r.seconds_per_lf for r in chain], [y(r) for r in chain]
+        ax.plot(xs, ys, ls="-", lw=0.6, color=c, alpha=0.55, zorder=2)
+        lines[f"anytime:{model}"] = (xs, ys)
+        hollow = [r for r in chain if r.config.anytime and not front_eligible(r)]
+        if hollow:
+            ax.plot([r.seconds_per_lf for r in hollow], [y(r) for r in hollow], ls="", marker=mk, ms=3.5,
+                    mfc="none", color=c, alpha=0.6, zorder=2)
+    rungs = ladder(g)
+    if rungs:
+        xs, ys = [r.seconds_per_lf for _, r in rungs], [y(r) for _, r in rungs]
+        ax.plot(xs, ys, color="black", lw=2.4, alpha=0.3, zorder=2.5, solid_capstyle="round")
+        ax.scatter(xs, ys, s=170, facecolor="none", edgecolor="black", linewidth=1.3, zorder=4)
+        lines["ladder"] = (xs, ys)
     if floor is not None:
         ax.set_ylim(bottom=floor - 0.6)
         ax.axhline(floor, color="grey", lw=0.6, ls="--", zorder=0)
     ax.set_xscale("log")
     lo, hi = ax.get_xlim()
     ax.set_xlim(lo, hi * 2.5)          # room for the labels of the slowest points
-    _label_points(ax, shown, floor)
-    for chain in chains.values():
-        last = chain[-1]
+    _label_points(ax, shown, floor, rungs={id(r): rung for rung, r in rungs})
+    for chain in curves.values():
+        its = [r for r in chain if r.config.anytime]
+        if front_eligible(its[-1]):
+            continue                   # labelled as points
+        last = its[-1]
         ax.annotate(f"{_short(last).split(' k=')[0]} k=1…{last.config.iterations}", (last.seconds_per_lf, y(last)),
                     xytext=(-4, -3), textcoords="offset points", ha="right", va="top", fontsize=5.5,
                     color=METHOD_COLOURS.get(last.config.method, "black"), alpha=0.7)
     ax.set_xlabel("seconds per light field (376×541 px × 5×5 views), log scale")
     ax.set_ylabel("PSNR (dB)")
     ax.grid(True, which="both", alpha=0.25)
+    return {"ladder": rungs, "curves": curves, "front": front, "lines": lines}
 
 
 def _axis_floor(results: Sequence[Result], gap_db: float = 6.0) -> float | None:
@@ -550,9 +657,12 @@ def _axis_floor(results: Sequence[Result], gap_db: float = 6.0) -> float | None:
     return None
 
 
-def _label_points(ax, results: Sequence[Result], floor: float | None = None, fontsize: float = 6.5) -> None:
+def _label_points(ax, results: Sequence[Result], floor: float | None = None, fontsize: float = 6.5,
+                  rungs: dict[int, str] | None = None) -> None:
     """Label every point, choosing for each label the first of a few positions around its point
-    whose box overlaps no label placed before and no other point (boxes estimated in display px)."""
+    whose box overlaps no label placed before and no other point (boxes estimated in display px).
+    ``rungs``: the ladder's rung by ``id`` of a result, whose label leads with it, in bold, placed first."""
+    rungs = rungs or {}
     ax.figure.canvas.draw()    # so that transData knows the final limits
     px = ax.figure.dpi / 72.0
     def y(r):
@@ -565,11 +675,15 @@ def _label_points(ax, results: Sequence[Result], floor: float | None = None, fon
     def overlap(b, c):
         return max(0.0, min(b[2], c[2]) - max(b[0], c[0])) * max(0.0, min(b[3], c[3]) - max(b[1], c[1]))
 
-    order = sorted(range(len(results)), key=lambda i: (-results[i].psnr, results[i].seconds_per_lf))
+    order = sorted(range(len(results)), key=lambda i: (id(results[i]) not in rungs, -results[i].psnr,
+                                                       results[i].seconds_per_lf))
     for i in order:
         r, (x0_pt, y0_pt) = results[i], pts[i]
         text = _short(r) if floor is None or r.psnr >= floor else f"{_short(r)} {r.psnr:.1f} dB ↓"
-        w = len(text) * fontsize * 0.56 * px
+        rung = rungs.get(id(r))
+        if rung:
+            text = f"{rung}: {text}"
+        w = len(text) * fontsize * (0.64 if rung else 0.56) * px
         best = None
         for dx, dy, ha in ((5, 2, "left"), (5, -9, "left"), (-5, 2, "right"), (-5, -9, "right"),
                            (5, 9, "left"), (-5, 9, "right"), (5, -16, "left"), (-5, -16, "right"),
@@ -587,7 +701,8 @@ def _label_points(ax, results: Sequence[Result], floor: float | None = None, fon
         _, dx, dy, ha, b = best
         boxes.append(b)
         ax.annotate(text, (r.seconds_per_lf, y(r)), xytext=(dx, dy), textcoords="offset points", ha=ha,
-                    fontsize=fontsize, color=METHOD_COLOURS.get(r.config.method, "black"), annotation_clip=False)
+                    fontsize=fontsize, color=METHOD_COLOURS.get(r.config.method, "black"), annotation_clip=False,
+                    fontweight="bold" if rung else "normal")
 
 
 def results_from_rows(rows_: Iterable[dict]) -> list[Result]:

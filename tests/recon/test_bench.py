@@ -218,6 +218,67 @@ def test_chart_is_written(tmp_path):
     assert img is not None and img.shape[0] > 300 and img.shape[1] > 600
 
 
+def _shipped_front():
+    from recon.budget import SHIPPED_FRONT
+
+    return bench.results_from_rows(bench.read_csv(SHIPPED_FRONT))
+
+
+def test_the_ladder_is_each_rung_models_row_at_its_shipped_settings():
+    import json
+
+    from recon.models import WEIGHTS_DIR
+
+    for (scene, N), g in bench.groups(_shipped_front()).items():
+        rungs = bench.ladder(g)
+        names = bench.ladder_models(N)
+        # every rung whose model is shipped is on it, in ladder order (N = 2 has no draft rung)
+        assert [rung for rung, _ in rungs] == [k for k in bench.LADDER if (WEIGHTS_DIR / f"{names[k]}.json").is_file()]
+        assert {rung for rung, _ in rungs} >= {"standard", "best"} and ("draft" in dict(rungs)) == (N != 2)
+        for rung, r in rungs:
+            cfg = json.loads((WEIGHTS_DIR / f"{names[rung]}.json").read_text())["config"]
+            same = [x for x in g if x.config.model == names[rung] and x.config.iterations is None
+                    and x.config.self_ensemble == cfg["self_ensemble"]
+                    and x.config.consistency_steps == cfg["consistency_steps"]]
+            assert same == [r]
+        # draft to best: slower and more accurate at each step on the validation scene
+        if scene == "Begonia":
+            assert [r.config.label for _, r in rungs][-1] == f"cf-hqs-n{N}-noiseless ×8 +cons"
+            assert all(a.seconds_per_lf < b.seconds_per_lf and a.psnr < b.psnr
+                       for (_, a), (_, b) in zip(rungs, rungs[1:]))
+
+
+def test_anytime_curves_run_from_k1_into_the_models_own_output():
+    g = [_res("m ×1", "cf-hqs", 30.0, 8.0, model="m"), _res("m ×1 +cons", "cf-hqs", 30.2, 9.0, model="m"),
+         _res("m k=2", "cf-hqs", 20.0, 2.0, iterations=2, model="m"), _res("m k=1", "cf-hqs", 7.0, 1.0, iterations=1,
+                                                                            model="m"),
+         _res("o k=1", "cf-hqs", 9.0, 1.0, iterations=1, model="o"), _res("min-norm", "min-norm", 5.0, 0.1)]
+    curves = bench.anytime_curves(g)
+    assert [r.config.label for r in curves["m"]] == ["m k=1", "m k=2", "m ×1"]
+    assert [r.config.label for r in curves["o"]] == ["o k=1"]          # no full output measured: the iterates only
+    assert bench.ladder(g) == []                                          # no shipped model of a rung
+
+
+def test_the_chart_draws_the_ladder_and_the_anytime_curves_from_the_bench_rows(tmp_path):
+    g = [r for r in _shipped_front() if r.scene == "Begonia" and r.config.n_shots == 3]
+    drawn = bench.plot_speed_accuracy(g, tmp_path / "c.png")[("Begonia", 3)]
+    want = {"draft": "draft-n3 ×1", "standard": "cf-hqs-n3 ×2", "best": "cf-hqs-n3-noiseless ×8 +cons"}
+    assert {rung: r.config.label for rung, r in drawn["ladder"]} == want
+    # the plotted ladder line goes through those rows' (time, PSNR), draft first
+    xs, ys = drawn["lines"]["ladder"]
+    rows = {r.config.label: r for r in g}
+    assert xs == [rows[want[k]].seconds_per_lf for k in bench.LADDER]
+    assert ys == pytest.approx([rows[want[k]].psnr for k in bench.LADDER])
+    # one anytime curve per model with iterates in the table, through every k, into its x1 row
+    models = {r.config.model for r in g if r.config.anytime}
+    assert set(drawn["lines"]) == {"ladder", *(f"anytime:{m}" for m in models)}
+    for m in models:
+        xs, ys = drawn["lines"][f"anytime:{m}"]
+        chain = sorted((r for r in g if r.config.model == m and r.config.anytime), key=lambda r: r.config.iterations)
+        assert xs == [r.seconds_per_lf for r in chain] + [rows[f"{m} ×1"].seconds_per_lf]
+    assert (tmp_path / "c.png").stat().st_size < 300_000
+
+
 def test_load_scene_specs_and_sizes():
     name, lf = bench.load_scene("sample", (32, 40))
     assert name == "Begonia sample" and lf.shape == (5, 5, 32, 40, 3) and lf.dtype == np.float32
