@@ -185,3 +185,48 @@ def test_the_shipped_draft_rung_at_n3_is_on_the_front_and_is_the_draft():
         quick = [p for p in fr if p.method in b.LEARNED_METHODS and p.seconds_per_lf <= b.DRAFT_SECONDS]
         assert q["draft"].model == "draft-n3" and q["draft"].psnr == max(p.psnr for p in quick)
         assert q["draft"].seconds_per_lf < q["standard"].seconds_per_lf < q["best"].seconds_per_lf
+
+
+def test_the_shipped_draft_rung_at_n1_is_the_draft_where_it_is_the_most_accurate_learned_point_within_1s(
+        tmp_path, capsys, monkeypatch):
+    import csv
+
+    from lfcam.cli import main
+    from recon.bench import CSV_COLUMNS
+    from recon.domain import model_domain
+
+    pts = b.points(b.read_front(b.SHIPPED_FRONT), 1)
+    rung = next(p for p in pts if p.label == "draft-n1 ×1")
+    # faster than every other learned x1 and better than min-norm
+    assert all(rung.seconds_per_lf < p.seconds_per_lf for p in pts if p.model and p.model != "draft-n1"
+               and p.self_ensemble == 1 and not p.anytime)
+    assert rung.psnr > next(p for p in pts if p.method == "min-norm").psnr
+    for chosen in ("cf-hqs-n1", "cf-hqs-n1-noiseless"):
+        fr = b.front(pts, b.domain_filter(chosen, 1, lambda m: model_domain(m).noiseless))
+        assert any(p.model == "draft-n1" for p in fr)
+        # on a machine twice as fast as the table's, a draft-n1 point is within 1 s: the most accurate such is the draft
+        quick = [p for p in fr if p.method in b.LEARNED_METHODS and p.seconds_per_lf * 0.5 <= b.DRAFT_SECONDS]
+        d = b.choose_quality(fr, "draft", factor=0.5)
+        assert d.model == "draft-n1" and d.psnr == max(p.psnr for p in quick)
+        # on one four times slower none is: the fastest front point within 3 dB of the best, as before the rung
+        slow = b.choose_quality(fr, "draft", factor=4.0)
+        best = b.choose_quality(fr, "best")
+        assert slow.model != "draft-n1" and slow.psnr >= best.psnr - b.DRAFT_DB
+        assert all(b.choose_quality(fr, q, factor=f) == b.choose_quality(fr, q) for q in ("standard", "best")
+                   for f in (0.5, 4.0))
+    # through the CLI: a 1-shot session, the shipped table's times halved as this machine's own front
+    rows = [dict(r, seconds_per_lf=float(r["seconds_per_lf"]) * 0.5) for r in b.read_front(b.SHIPPED_FRONT)]
+    front = tmp_path / "bench.csv"
+    with open(front, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=CSV_COLUMNS)
+        w.writeheader()
+        w.writerows(rows)
+    monkeypatch.setenv("LFCAM_FRONT", str(tmp_path / "none.json"))
+    s = tmp_path / "s"
+    assert main(["simulate", "dead-leaves:0:32x40", "--shots", "1", "--out", str(s)]) == 0
+    capsys.readouterr()
+    assert main(["reconstruct", str(s), "--calibration", str(s / "truth" / "calibration.npz"), "--quality", "draft",
+                 "--front", str(front), "--out", str(tmp_path / "r"), "--no-progress", "--format", "npz"]) == 0
+    err = capsys.readouterr().err
+    assert "--quality draft: draft-n1 " in err and "dB on validation (Begonia, N = 1)" in err
+    assert (tmp_path / "r" / "lightfield.npz").is_file()
