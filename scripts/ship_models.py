@@ -2,6 +2,7 @@
 
     .venv/bin/python scripts/ship_models.py [--val ../shared/data/lightfields/val/Begonia]
     .venv/bin/python scripts/ship_models.py --only draft-n3 --front      # a rung, with its front rows
+    .venv/bin/python scripts/ship_models.py --redraw                     # the docs chart, from its table
 
 For each (shipped name, run folder, N, weights file): copies runs/RUN/FILE.{safetensors,json}
 (FILE is ``model``, the run's latest weights, or ``best``, those of its highest validation) to
@@ -11,7 +12,8 @@ independent ψ, seed 0, Bayer RGGB — the quality-bar protocol) and writes docs
 A model of a rung of the ladder (:data:`RUNGS`, docs/training.md) also has its time per 376×541
 light field measured (:func:`seconds_per_lightfield`) and written to its card. ``--front`` measures a model's rows of the speed–accuracy front with ``lfcam bench``'s
 settings (:func:`front_results`) and merges them into recon/weights/front.csv and its copy
-docs/results/bench.csv (:func:`merge_front`), the table ``--quality`` and ``--budget`` choose from.
+docs/results/bench.csv (:func:`merge_front`), the table ``--quality`` and ``--budget`` choose from,
+and draws docs/results/speed_accuracy.png again from it (``--redraw`` does only that).
 """
 from __future__ import annotations
 
@@ -272,6 +274,7 @@ def seconds_per_lightfield(model, n_shots: int, val: str, repeats: int = 3, thre
 # --- the shipped front (lfcam bench's table) --------------------------------------------------
 
 FRONT_FILES = (Path("recon/weights/front.csv"), Path("docs/results/bench.csv"))   # the table and its docs copy
+CHART = Path("docs/results/speed_accuracy.png")   # the docs chart of that table
 FRONT_SCENES = ("dead-leaves:1",)          # besides the validation light field, as in docs/benchmarks.md
 FRONT_SIZE = (48, 64)
 
@@ -334,7 +337,16 @@ def ship_front(name: str, n_shots: int, val: str) -> list:
     text = merge_front(FRONT_FILES[0].read_text(), results, note)
     for path in FRONT_FILES:
         path.write_text(text)
+    redraw_chart()
     return results
+
+
+def redraw_chart(table: Path = FRONT_FILES[1], chart: Path = CHART) -> dict:
+    """Draw :data:`CHART` again from the table (``recon.bench.plot_speed_accuracy``: the points,
+    the fronts, the ladder and the anytime curves); returns what it drew."""
+    from recon import bench
+
+    return bench.plot_speed_accuracy(bench.results_from_rows(bench.read_csv(table)), chart)
 
 
 def main():
@@ -347,8 +359,14 @@ def main():
     ap.add_argument("--front", action="store_true",
                     help="also measure each model's rows of the shipped speed-accuracy front (lfcam bench's settings) "
                          f"and merge them into {' and '.join(map(str, FRONT_FILES))}")
+    ap.add_argument("--redraw", action="store_true",
+                    help=f"only draw {CHART} again from {FRONT_FILES[1]} (--front does it after merging)")
     a = ap.parse_args()
     torch.set_num_threads(1)
+    if a.redraw:
+        redraw_chart()
+        print(f"wrote {CHART}")
+        return
     WEIGHTS_DIR.mkdir(exist_ok=True)
     Path("docs/models").mkdir(parents=True, exist_ok=True)
     for name, run, n, file in SHIPS:

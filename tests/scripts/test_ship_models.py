@@ -148,3 +148,21 @@ def test_the_shipped_draft_rung_loads_and_its_card_gives_its_time_and_validation
     assert {(r["scene"], r["n_shots"]) for r in rows} == {("Begonia", str(n)), ("dead leaves 1", str(n))}
     assert any(ln.startswith(f"# {name} rows (N = {n}) added") for ln in text.splitlines())
     assert (ROOT / FRONT_FILES[1]).read_text() == text
+
+
+def test_redraw_draws_the_chart_from_the_saved_table_every_row_a_point(tmp_path):
+    from recon import bench
+    from ship_models import redraw_chart
+
+    table = tmp_path / "bench.csv"
+    table.write_text(ROOT.joinpath("docs/results/bench.csv").read_text())
+    rows = bench.read_csv(table)
+    drawn = redraw_chart(table, tmp_path / "chart.png")
+    assert (tmp_path / "chart.png").stat().st_size > 10_000
+    panels = {(r["scene"], int(r["n_shots"])) for r in rows}
+    assert set(drawn) == panels
+    assert any(panel["ladder"] for panel in drawn.values())
+    # the ladder of each panel is drawn from that panel's rows of the table
+    for (scene, n), panel in drawn.items():
+        labels = {r["label"] for r in rows if r["scene"] == scene and int(r["n_shots"]) == n}
+        assert {res.config.label for _, res in panel["ladder"]} <= labels
