@@ -1,7 +1,7 @@
 """Seconds per training step of each config on this machine, so that runs trained side by side
 (whose logged hours include the other jobs' share of the cores) compare per hour of one core.
 
-    .venv/bin/python benchmarks/train_step.py configs/cf-hqs-n1.toml configs/sweep/*.toml [--steps 5]
+    .venv/bin/python benchmarks/train_step.py configs/cf-hqs-n1.toml configs/draft-n1.toml [--steps 5]
 
 Each step is the whole of a training step as `lfcam train` runs it: patches (real and dead
 leaves), fresh ψ, the shots, forward, L1 loss, backward, clipping, Adam. Run it with nothing else
