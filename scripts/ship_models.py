@@ -3,11 +3,17 @@
     .venv/bin/python scripts/ship_models.py [--val ../shared/data/lightfields/val/Begonia]
     .venv/bin/python scripts/ship_models.py --only draft-n3 --front      # a rung, with its front rows
     .venv/bin/python scripts/ship_models.py --redraw                     # the docs chart, from its table
+    .venv/bin/python scripts/ship_models.py --only learned-n3-g033       # a learned-optics model and its optics
 
 For each (shipped name, run folder, N, weights file): copies runs/RUN/FILE.{safetensors,json}
 (FILE is ``model``, the run's latest weights, or ``best``, those of its highest validation) to
 recon/weights/NAME.*, measures the validation PSNR on the whole light field (noiseless,
 independent ψ, seed 0, Bayer RGGB — the quality-bar protocol) and writes docs/models/NAME.md.
+
+A model trained with learned optics (:data:`LEARNED`, :func:`ship_learned`) is validated through
+its own optics with the exact Eq. 36 noise at its gain g, and ships with its optics files
+(recon/weights/NAME-optics/: cfa.csv, mask.png, mask.json, by ``lfcam export-optics``, sized for
+the simulated bench); its card gives its CFA tile, its mask distribution and its throughput.
 
 A model of a rung of the ladder (:data:`RUNGS`, docs/training.md) also has its time per 376×541
 light field measured (:func:`seconds_per_lightfield`) and written to its card. ``--front`` measures a model's rows of the speed–accuracy front with ``lfcam bench``'s
@@ -60,6 +66,11 @@ SHIPS = [  # shipped name, run, N it is validated at, weights file of the run ("
 ]
 # the rung of the model ladder a shipped model stands for, where it was made for one (docs/training.md)
 RUNGS = {"draft-n3": "draft", "draft-n1": "draft"}
+# models trained with learned optics (docs/learned-optics.md): shipped name, run, N it is validated at,
+# the noise gain g of its exact Eq. 36 validation, weights file of the run; shipped with their optics files
+LEARNED = [
+    ("learned-n3-g033", "learned-n3-g033", 3, 0.33, "best"),
+]
 # inference settings a model ships with (ModelConfig fields without parameters):
 # * self_ensemble 2: the output is averaged with that of the transposed problem (recon.symmetry),
 #   at twice the time: +0.15 dB on Begonia at N = 3, +0.1 dB on interpolated ψ with noise.
@@ -349,6 +360,230 @@ def redraw_chart(table: Path = FRONT_FILES[1], chart: Path = CHART) -> dict:
     return bench.plot_speed_accuracy(bench.results_from_rows(bench.read_csv(table)), chart)
 
 
+# --- models trained with learned optics (LEARNED) ---------------------------------------------
+
+# the optics files shipped with a learned-optics model are sized for the simulated bench: its sensor
+# (lfcam capture --camera sim --size), its views, its stage travel (mask px) and mask seed 0, at the
+# bench's mask pitch; lfcam capture --optics NAME --optics-seed 0 renders exactly that mask
+OPTICS_SENSOR = (120, 160)
+OPTICS_VIEWS = 5
+OPTICS_TRAVEL_PX = 16.0
+OPTICS_PITCH_UM = 10.0
+OPTICS_SEED = 0
+
+
+def learned_validation(model, val: str, n_shots: int, gain: float, seed: int = 0) -> dict:
+    """The validation PSNR (dB) of a learned-optics ``model`` on the whole light field ``val``: N =
+    ``n_shots`` shots through its own optics (its CFA tile and a draw of 𝒟 through its CCM model,
+    seed ``seed``) with the exact Eq. 36 noise at gain ``gain`` (:class:`recon.train.Validator`, the
+    protocol of its run's validation); with the PSNR without the 1-px frame and the seconds taken."""
+    optics = model.optics
+    validator = Validator(val, n_shots, seed, tuple(model.config.views), "RGGB", ccm=optics.ccm,
+                          noise_spec=f"g={gain:g}", optics=optics)
+    t = time.time()
+    rec = validator.reconstruct(model, "cpu")
+    model.eval()
+    return {"psnr": psnr(rec, validator.truth), "psnr_frame_excluded": psnr(rec, validator.truth, crop=1),
+            "seconds": time.time() - t, "noise": f"g={gain:g}", "ccm": optics.ccm, "seed": seed,
+            "n_shots": n_shots}
+
+
+def optics_statistics(optics, views: tuple[int, int] = (5, 5), samples: int = 1 << 16,
+                      entropy_samples: int = 2000) -> dict:
+    """What a card says of learned optics (:class:`optics.learned.LearnedOptics`): the CFA ``tile``
+    ``[period][period][3]`` and its mean per colour; 𝒟's per-colour mean, standard deviation and
+    1st / 50th / 99th percentiles on ``samples`` draws (seed 0) and its Kozachenko–Leonenko entropy
+    (nats, ``entropy_samples`` draws, seed 0; U(0, 1)³ has 0); the mean transmittance of CFA × 𝒟 per
+    pixel and colour (Bayer × U(0, 1): 1/6) and the mean Σψ per pixel and shot over ``views``
+    (:meth:`~optics.learned.LearnedOptics.psi_sum`; Bayer × U(0, 1): U·V/2), and their ratio to the
+    fixed optics', the throughput."""
+    from optics.learned import kozachenko_leonenko_entropy
+
+    with torch.no_grad():
+        tile = optics.cfa.tile.detach().double().clamp(0, 1)
+        draws = optics.mask((samples,), torch.Generator().manual_seed(0)).double()
+        entropy = kozachenko_leonenko_entropy(draws[:entropy_samples])
+        q = torch.quantile(draws, torch.tensor([0.01, 0.5, 0.99], dtype=draws.dtype), dim=0)    # [3, 3]
+    device = float((tile.mean(dim=(0, 1)) * draws.mean(0)).mean())
+    psi_sum, reference = optics.psi_sum(views), views[0] * views[1] / 2
+    r = lambda t: [round(float(v), 4) for v in t]    # noqa: E731
+    return {"cfa_tile": [[r(px) for px in row] for row in tile], "cfa_mean": r(tile.mean(dim=(0, 1))),
+            "mask_mean": r(draws.mean(0)), "mask_std": r(draws.std(0)), "mask_p01": r(q[0]),
+            "mask_p50": r(q[1]), "mask_p99": r(q[2]), "mask_samples": samples,
+            "mask_entropy_nats": round(float(entropy), 4), "entropy_samples": entropy_samples,
+            "device_transmittance": round(device, 4), "psi_sum": round(psi_sum, 4), "psi_sum_bayer_uniform": reference,
+            "throughput_vs_bayer_uniform": round(psi_sum / reference, 4)}
+
+
+def export_optics(weights: Path, out: Path, n_shots: int) -> dict:
+    """The optics files of the model ``weights`` (a file or a shipped name) written to ``out`` by ``lfcam export-optics`` (cfa.csv,
+    mask.png, mask.json; replaced as a whole), sized for the simulated bench (:data:`OPTICS_SENSOR`,
+    :data:`OPTICS_VIEWS`, ±:data:`OPTICS_TRAVEL_PX` mask px, seed :data:`OPTICS_SEED`); returns mask.json."""
+    from lfcam import cmd_export_optics
+
+    p = argparse.ArgumentParser()
+    cmd_export_optics.configure(p)
+    H, W = OPTICS_SENSOR
+    a = p.parse_args([str(weights), "--out", str(out), "--sensor", f"{H}x{W}", "--views", str(OPTICS_VIEWS),
+                      "--shots", str(n_shots), "--travel-px", f"{OPTICS_TRAVEL_PX:g}", "--pitch-um",
+                      f"{OPTICS_PITCH_UM:g}", "--seed", str(OPTICS_SEED), "--overwrite"])
+    if cmd_export_optics.run(a) != 0:
+        raise RuntimeError(f"lfcam export-optics {weights} failed")
+    side: dict = json.loads((out / "mask.json").read_text())
+    return side
+
+
+def export_command(name: str, n_shots: int) -> str:
+    """The ``lfcam export-optics`` command line that :func:`export_optics` runs for shipped ``name``."""
+    H, W = OPTICS_SENSOR
+    return (f"lfcam export-optics {name} --out {name}-optics --sensor {H}x{W} --views {OPTICS_VIEWS} "
+            f"--shots {n_shots} --travel-px {OPTICS_TRAVEL_PX:g} --pitch-um {OPTICS_PITCH_UM:g} --seed {OPTICS_SEED}")
+
+
+def _triple(v) -> str:
+    return " / ".join(f"{x:.3f}" for x in v)
+
+
+def optics_text(name: str, n_shots: int, stats: dict, side: dict, link: str) -> str:
+    """The card's "Optics" section: the shipped files (``link``: their folder relative to the card), the command
+    that wrote them, the CFA tile, 𝒟's statistics and the throughput against Bayer × U(0, 1)."""
+    tile = stats["cfa_tile"]
+    period = len(tile)
+    hm, wm = side["shape_px"]
+    mm = side["size_mm"]
+    rows = "\n".join(f"| {i} | " + " | ".join(_triple(px) for px in row) + " |" for i, row in enumerate(tile))
+    H, W = OPTICS_SENSOR
+    return f"""## Optics
+
+The files a lab sends to a photolithography shop, shipped in `recon/weights/{name}-optics/`:
+[cfa.csv]({link}/cfa.csv) (the {period}×{period} CFA tile: `row,col,R,G,B` transmittances),
+[mask.png]({link}/mask.png) (one sample of 𝒟 per mask pixel, 16-bit RGB, transmittance =
+value / 65535; {hm}×{wm} px at {side['pitch_um']:g} µm, {mm[0]:.2f} × {mm[1]:.2f} mm) and
+[mask.json]({link}/mask.json) (its physical size, seed and geometry). They are sized for the
+simulated bench (a {H}×{W} sensor, {OPTICS_VIEWS}×{OPTICS_VIEWS} views, a stage travelling
+±{OPTICS_TRAVEL_PX:g} mask px, mask seed {OPTICS_SEED}), whose mask `lfcam capture --camera sim
+--optics {name} --optics-seed {OPTICS_SEED}` renders; written by
+
+    {export_command(name, n_shots)}
+
+(another sensor: the same command with its `--sensor`, `--views` and `--pitch-um`).
+
+**CFA tile**, transmittance R / G / B of each filter (the tile repeats over the sensor):
+
+| row \\ col | {' | '.join(str(j) for j in range(period))} |
+|---|{'---|' * period}
+{rows}
+
+**Transmittances** (𝒟 on {stats['mask_samples']:,} samples, seed 0; U(0, 1): mean 0.5, standard
+deviation 0.289, percentiles 0.01 / 0.5 / 0.99):
+
+| | R | G | B |
+|---|---|---|---|
+| CFA, mean over the tile (Bayer: 0.25 / 0.5 / 0.25) | {' | '.join(f'{v:.3f}' for v in stats['cfa_mean'])} |
+| 𝒟 mean | {' | '.join(f'{v:.3f}' for v in stats['mask_mean'])} |
+| 𝒟 standard deviation | {' | '.join(f'{v:.3f}' for v in stats['mask_std'])} |
+| 𝒟 1 % / 50 % / 99 % | {' | '.join(f"{a:.3f} / {b:.3f} / {c:.3f}" for a, b, c in zip(stats['mask_p01'], stats['mask_p50'], stats['mask_p99']))} |
+
+𝒟's entropy (Kozachenko–Leonenko, {stats['entropy_samples']:,} samples): {stats['mask_entropy_nats']:.3f} nats
+(U(0, 1)³: 0, estimated ≈ 0.15 by the bias near the cube's faces).
+
+**Throughput:** CFA × 𝒟 passes {stats['device_transmittance']:.3f} of the light per pixel and colour
+(Bayer × U(0, 1): 1/6 = 0.167): **{stats['throughput_vs_bayer_uniform']:.2f}×** the fixed optics'. Its mean Σψ per
+pixel and shot over 5×5 views is {stats['psi_sum']:.2f} (Bayer × U(0, 1): {stats['psi_sum_bayer_uniform']:g};
+`LearnedOptics.psi_sum`), the scale `lfcam reconstruct` feeds this model at (`recon.pipeline.model_scale`).
+"""
+
+
+def ship_learned(name: str, run: str, n_shots: int, gain: float, file: str, val: str,
+                 runs: Path = Path("runs"), weights_dir: Path = WEIGHTS_DIR, cards: Path = Path("docs/models"),
+                 from_shipped: bool = False) -> dict | None:
+    """Ship one learned-optics model of :data:`LEARNED`: copy ``runs/RUN/FILE.safetensors`` (with
+    its card) to ``weights_dir/NAME.*`` (``from_shipped``: keep those and measure them again),
+    measure its validation PSNR (:func:`learned_validation`: exact Eq. 36 at ``gain``, its own
+    optics), export its optics to ``weights_dir/NAME-optics/`` (:func:`export_optics`) and write
+    ``cards/NAME.md`` (the card, :func:`optics_text`). Returns the card (None: no weights to ship)."""
+    src = runs / run
+    weights = weights_dir / f"{name}.safetensors" if from_shipped else src / f"{file}.safetensors"
+    if not weights.is_file():
+        print(f"{name}: no {weights}, skipped")
+        return None
+    model = load_model(weights)
+    if getattr(model, "optics", None) is None:
+        raise ValueError(f"{weights}: not a model trained with learned optics")
+    meta = json.loads(weights.with_suffix(".json").read_text())
+    card = meta["card"]
+    v = learned_validation(model, val, n_shots, gain)
+    stats = optics_statistics(model.optics, tuple(model.config.views))
+    weights_dir.mkdir(parents=True, exist_ok=True)
+    shipped = weights_dir / f"{name}.safetensors"
+    if not from_shipped:
+        shutil.copy(weights, shipped)
+    folder = weights_dir / f"{name}-optics"
+    link = Path(os.path.relpath(folder.resolve(), cards.resolve()))     # the optics folder, seen from the card
+    meta["card"] = dict(card, shipped_as=name, validated_n_shots=n_shots, val_psnr_begonia=round(v["psnr"], 3),
+                        val_psnr_begonia_frame_excluded=round(v["psnr_frame_excluded"], 3),
+                        val_protocol={"noise": v["noise"], "exact": True, "ccm": v["ccm"], "seed": v["seed"],
+                                      "optics": "own"},
+                        recipe=recipe(run, card, runs), optics_statistics=stats)
+    (weights_dir / f"{name}.json").write_text(json.dumps(meta, indent=2))
+    # the package's model by its shipped name (what mask.json records), another folder's by its path
+    side = export_optics(Path(name) if weights_dir.resolve() == WEIGHTS_DIR.resolve() else shipped, folder, n_shots)
+    meta["card"]["optics_files"] = {"folder": f"{name}-optics", "files": ["cfa.csv", "mask.png", "mask.json"],
+                                    "command": export_command(name, n_shots)}
+    (weights_dir / f"{name}.json").write_text(json.dumps(meta, indent=2))
+
+    cfg = model.config
+    optics_params = sum(p.numel() for p in model.optics.parameters())
+    params = sum(p.numel() for p in model.parameters()) - optics_params
+    run_cfg = json.loads((src / "config.json").read_text()) if (src / "config.json").is_file() else {}
+    optim, data = run_cfg.get("optim", {}), run_cfg.get("data", {})
+    lr = (f", lr {_number(optim['lr'])}" + "".join(f", × {optim['decay']:g} from step {k}" for k in optim["decay_at"])
+          if optim else "")
+    history = lineage(run, runs)
+    log = src / "log.csv"
+    vals = [r for r in csv.DictReader(log.open()) if r["val_psnr"] and int(r["step"]) <= card.get("steps", 1e12)] \
+        if log.is_file() else []
+    curve = "\n".join(f"| {r['step']} | {float(r['hours']):.2f} | {float(r['val_psnr']):.2f} |" for r in vals)
+    gamma = data.get("gamma_range")
+    noise_text = f"{card.get('noise')} (Eq. 37 in training" + (f", γ ~ U({gamma[0]:g}, {gamma[1]:g})" if gamma else "") + ")"
+    entropy = f"; loss L1 − {card['entropy_weight']:g}·Ĥ(𝒟)" if card.get("entropy_weight") is not None else ""
+    optics_json = card["optics"]
+    (cards / f"{name}.md").parent.mkdir(parents=True, exist_ok=True)
+    (cards / f"{name}.md").write_text(f"""# Model card: {name}
+
+| | |
+|---|---|
+| method | {cfg.method.upper()} ({cfg.data_step} data step), K = {cfg.iterations} iterations, prior `{cfg.prior}` F = {cfg.features}, {cfg.layers} layers |
+| parameters | {params:,} in the network, {optics_params:,} in the optics (a {optics_json['period']}×{optics_json['period']} CFA tile and 𝒟's MLP) |
+| inference cost | {model.gflop_per_lightfield():.0f} GFLOP per 376×541 light field (convolutions) |
+| trained for | N = {card.get('n_shots')} shot(s), **learned optics**: a CFA tile and a mask distribution 𝒟 trained with the network, seen through `{optics_json['ccm']}` ψ; noise {noise_text} |
+| data | {', '.join(card.get('train', []))} (5 real light fields, {views_text(card)}){data_text(card, src)} |
+| steps | {card.get('steps')}{f" (batch {data['batch']}, {data['patch']}×{data['patch']} patches)" if data else ''}{'; ' + history if history else '; from scratch'} |
+| wall time | {card.get('hours', 0):.2f} h of training |
+| hardware | one CPU thread ({platform.processor() or platform.machine()}), sharing a 2-core machine |
+| recipe | configs/{run}.toml (L1, Adam{lr}{entropy}) |
+| **validation PSNR** | **{v['psnr']:.2f} dB** on {Path(val).name} (whole 5×5 light field, no crop, N = {n_shots}): shots through its own optics (its CFA tile and a draw of 𝒟 through `{v['ccm']}` ψ, seed 0) with the **exact Eq. 36 noise at g = {gain:g}** |
+| without {Path(val).name}'s 1-px frame | {v['psnr_frame_excluded']:.2f} dB |
+| optics files | [cfa.csv]({link}/cfa.csv), [mask.png]({link}/mask.png), [mask.json]({link}/mask.json) (below) |
+| throughput | **{stats['throughput_vs_bayer_uniform']:.2f}×** Bayer × U(0, 1) (CFA × 𝒟 passes {stats['device_transmittance']:.3f} per pixel and colour, against 1/6) |
+
+Measured by `scripts/ship_models.py --only {name}` ({v['seconds']:.0f} s). `lfcam simulate --optics {name}`,
+`lfcam bench --optics {name}`, `lfcam capture --camera sim --optics {name}` and `lfcam demo --optics {name}`
+take its optics; `benchmarks/optics_table.py --learned {name}` puts it in the table of fixed against
+learned optics (docs/learned-optics.md).
+
+{optics_text(name, n_shots, stats, side, str(link))}
+Validation during training (its run's protocol: exact Eq. 36 at `run.val_noise`, ψ drawn from the optics of that step):
+
+| step | hours | val PSNR (dB) |
+|---|---|---|
+{curve}
+""")
+    print(f"{name}: {v['psnr']:.2f} dB at N = {n_shots}, g = {gain:g} (exact Eq. 36, own optics; {card.get('steps')} steps) "
+          f"-> {shipped}, optics files in {folder}; throughput {stats['throughput_vs_bayer_uniform']:.2f}x Bayer x U(0, 1)")
+    return meta["card"]
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--val", default="../shared/data/lightfields/val/Begonia")
@@ -463,6 +698,10 @@ to train further. Validation during training (N = {card.get('n_shots')}{' drawn 
         if a.front:
             for r in ship_front(name, n, a.val):
                 print(f"front: {r.scene}, N = {n}, {r.config.label}: {r.psnr:.3f} dB, {r.seconds_per_lf:.3f} s per light field")
+    for name, run, n, gain, file in LEARNED:
+        if a.only and name not in a.only:
+            continue
+        ship_learned(name, run, n, gain, file, a.val, from_shipped=a.from_shipped)
 
 
 if __name__ == "__main__":

@@ -166,3 +166,102 @@ def test_redraw_draws_the_chart_from_the_saved_table_every_row_a_point(tmp_path)
     for (scene, n), panel in drawn.items():
         labels = {r["label"] for r in rows if r["scene"] == scene and int(r["n_shots"]) == n}
         assert {res.config.label for _, res in panel["ladder"]} <= labels
+
+
+def _tiny_learned_run(runs, name="tiny-learned", seed=3):
+    """A run folder holding a tiny model with learned optics as training saves one (best.*,
+    config.json, log.csv), its CFA tile made far from Bayer (one filter dark in every colour)."""
+    import json
+
+    import torch
+
+    from optics.learned import LearnedOptics
+    from recon.models import save_model
+    from recon.unrolled import ModelConfig, UnrolledHQS
+
+    model = UnrolledHQS(ModelConfig(iterations=2, features=8))
+    model.optics = LearnedOptics("interpolated", seed=seed)
+    model.optics.mask.fit_uniform_(5, seed=seed)
+    with torch.no_grad():
+        model.optics.cfa.tile[0, 0] = 0.0
+    run = runs / name
+    run.mkdir(parents=True)
+    card = {"steps": 4, "hours": 0.01, "train": ["dead-leaves"], "synthetic_share": 1.0, "n_shots": [3],
+            "ccm": "interpolated", "cfa": "RGGB", "noise": "g=0.33", "val_noise": "g=0.33",
+            "optics": model.optics.to_json(), "entropy_weight": 0.01, "val_psnr": 10.0}
+    save_model(run / "best", model, card)
+    (run / "config.json").write_text(json.dumps({
+        "optim": {"lr": 1e-3, "decay_at": [], "decay": 0.1}, "data": {"batch": 2, "patch": 16, "gamma_range": [0.6, 1.0]},
+        "run": {}}))
+    (run / "log.csv").write_text("step,hours,loss,lr,val_psnr\n2,0.005,0.1,0.001,9.5\n4,0.01,0.1,0.001,10.0\n")
+    return run, model
+
+
+def test_a_learned_optics_model_ships_with_its_optics_files_and_a_card_of_its_noisy_validation(tmp_path):
+    import csv
+    import json
+    import re
+
+    import cv2
+    import numpy as np
+    import torch
+
+    from recon.models import load_model
+    from recon.train import Validator
+    from ship_models import OPTICS_SENSOR, OPTICS_TRAVEL_PX, OPTICS_VIEWS, ship_learned
+    from sim_device.bench import Bench
+
+    run, model = _tiny_learned_run(tmp_path / "runs")
+    weights, cards, val = tmp_path / "weights", tmp_path / "docs" / "models", "dead-leaves:5:24x32"
+    # a gain far below the run's 0.33, so that the noise moves even this untrained model's PSNR
+    card = ship_learned("tiny-learned", "tiny-learned", 3, 0.02, "best", val, runs=tmp_path / "runs",
+                        weights_dir=weights, cards=cards)
+    shipped = load_model(weights / "tiny-learned.safetensors")
+    assert torch.equal(shipped.optics.cfa.tile, model.optics.cfa.tile)
+
+    # the validation is the exact Eq. 36 noise at g through the model's own optics, not noiseless and
+    # not Bayer: the same protocol measured here gives the card's figure, the others do not
+    def measured(**kw):
+        v = Validator(val, 3, 0, (5, 5), "RGGB", **kw)
+        return v(shipped.eval(), "cpu")
+    own = measured(ccm="interpolated", noise_spec="g=0.02", optics=shipped.optics)
+    assert card["val_psnr_begonia"] == pytest.approx(own, abs=1e-3)
+    assert abs(measured(ccm="interpolated", noise_spec="none", optics=shipped.optics) - own) > 0.05
+    assert abs(measured(ccm="interpolated", noise_spec="g=0.02") - own) > 0.05
+    assert card["val_protocol"] == {"noise": "g=0.02", "exact": True, "ccm": "interpolated", "seed": 0, "optics": "own"}
+
+    # the optics files: export-optics' output for the simulated bench's sensor, the PNG small
+    folder = weights / "tiny-learned-optics"
+    rows = list(csv.DictReader((folder / "cfa.csv").open()))
+    tile = np.array([[float(r[c]) for c in "RGB"] for r in rows]).reshape(4, 4, 3)
+    assert np.allclose(tile, model.optics.cfa.tile.detach().numpy(), atol=1e-6) and tile[0, 0].max() == 0
+    side = json.loads((folder / "mask.json").read_text())
+    bench = Bench(shape=OPTICS_SENSOR, views=(OPTICS_VIEWS, OPTICS_VIEWS), optics=shipped.optics, optics_seed=0)
+    assert side["shape_px"] == list(bench.mask_shape) and side["sized_for"]["stage_travel_px"] == OPTICS_TRAVEL_PX
+    png = cv2.imread(str(folder / "mask.png"), cv2.IMREAD_UNCHANGED)
+    assert png.dtype == np.uint16 and np.abs(png[..., ::-1] / 65535 - bench.mask.numpy()).max() < 1e-6
+    assert (folder / "mask.png").stat().st_size < 1_000_000
+
+    # the card: its noisy figure, the optics' statistics, the throughput, links that reach the files
+    stats = card["optics_statistics"]
+    t = shipped.optics.transmittance()
+    assert stats["device_transmittance"] == pytest.approx(t["device"], rel=0.03)
+    assert stats["throughput_vs_bayer_uniform"] == pytest.approx(t["device"] * 6, rel=0.03)
+    assert stats["cfa_tile"][0][0] == [0.0, 0.0, 0.0] and len(stats["mask_std"]) == 3
+    text = (cards / "tiny-learned.md").read_text()
+    assert f"**{card['val_psnr_begonia']:.2f} dB**" in text and "exact Eq. 36 noise at g = 0.02" in text
+    assert f"{stats['throughput_vs_bayer_uniform']:.2f}×" in text and "| 0 | 0.000 / 0.000 / 0.000 |" in text
+    links = re.findall(r"\]\(([^)]+)\)", text)
+    assert {Path(lk).name for lk in links} >= {"cfa.csv", "mask.png", "mask.json"}
+    assert all((cards / lk).resolve().is_file() for lk in links)
+    assert "| 4 | 0.01 | 10.00 |" in text
+    saved = json.loads((weights / "tiny-learned.json").read_text())["card"]
+    assert saved["optics_files"]["folder"] == "tiny-learned-optics" and saved["shipped_as"] == "tiny-learned"
+
+
+def test_every_learned_optics_entry_names_a_gain_and_a_run_with_a_config():
+    from ship_models import LEARNED, SHIPS
+    names = {name for name, *_ in SHIPS}
+    for name, run, n, gain, file in LEARNED:
+        assert name not in names and n >= 1 and 0 < gain <= 4 and file in ("best", "model")
+        assert (ROOT / "configs" / f"{run}.toml").is_file() or (ROOT / "runs" / run / "config.json").is_file()
