@@ -839,6 +839,11 @@ def crop_box(shape: tuple[int, int], size: tuple[int, int] = (96, 128)) -> tuple
     return tuple(out)  # type: ignore[return-value]
 
 
+def _rounded(xs) -> tuple[float, ...]:
+    """Mask-pixel values to 3 decimals for the log (and −0.0 as 0.0)."""
+    return tuple(round(float(x), 3) + 0.0 for x in xs)
+
+
 def fit(psi: np.ndarray, good: np.ndarray, cfa: np.ndarray, kinds=("pinhole", "interpolated"),
         init: om.MaskGeometry | None = None, reg_info: dict | None = None, outer: int = 6,
         log=None, warm: ParametricModel | None = None, fit_gains: bool = False,
@@ -853,7 +858,7 @@ def fit(psi: np.ndarray, good: np.ndarray, cfa: np.ndarray, kinds=("pinhole", "i
     tile, psi_reg = registration_input(psi, cfa, good)
     if init is None and warm is None:
         init, reg_info = initial_geometry(psi_reg, good, tile)
-        log(f"  registration: view shift {init.view_shift}, offsets {init.offsets}")
+        log(f"  registration: view shift {_rounded(init.view_shift)}, offsets {[_rounded(o) for o in init.offsets]}")
         if not np.isfinite(np.array([init.view_shift, *init.offsets], dtype=float)).all():
             U, V, H, W = psi.shape[1:5]
             raise CalibrationError(

@@ -73,7 +73,8 @@ class CompactPsi:
 
 def _colour_index(seen: np.ndarray) -> np.ndarray:
     """``seen [H, W, 3]`` (at most one True per pixel) → colour index ``[H, W]`` int8 (0 where none)."""
-    return (seen[..., 1] * np.int8(1) + seen[..., 2] * np.int8(2)).astype(np.int8)
+    index: np.ndarray = (seen[..., 1] * np.int8(1) + seen[..., 2] * np.int8(2)).astype(np.int8)
+    return index
 
 
 def _read_psi_compact(path: Path) -> CompactPsi | None:

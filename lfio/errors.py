@@ -15,8 +15,8 @@ class                         raised for
 :class:`StorageError`         a write that failed: disk full, file too large, no permission
 ============================  ==============================================================
 
-The format errors also derive from ``ValueError`` (what they were before the root existed), so
-code that catches ``ValueError`` keeps working. ``capture.devices.DeviceError`` (the device
+The format errors also derive from ``ValueError``, so code that catches ``ValueError`` catches
+them too. ``capture.devices.DeviceError`` (the device
 errors), ``recon.models.ModelError`` and ``lfcam.errors.UserError`` derive from the root too.
 """
 from __future__ import annotations

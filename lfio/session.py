@@ -410,7 +410,8 @@ class Session:
 
     def normalise(self, dn: np.ndarray) -> np.ndarray:
         s = self.sensor
-        return (dn - self.dark_level()) / (s.white_level - s.black_level)
+        out: np.ndarray = (dn - self.dark_level()) / (s.white_level - s.black_level)
+        return out
 
     def shots(self) -> tuple[np.ndarray, list[FrameRecord]]:
         """Normalised shots ``[N, H, W]`` float32 (repeats averaged) and one record per shot, ordered by n."""

@@ -173,7 +173,7 @@ class UnrolledHQS(nn.Module):
 
     def gflop_per_lightfield(self, shape: tuple[int, int] = (376, 541)) -> float:
         """GFLOP of the convolutions for one light field of ``shape`` (H, W) pixels; the default
-        is the paper's Lytro size, the unit the issues and benchmarks compare models in."""
+        is the paper's Lytro size, the unit the benchmarks and model cards compare models in."""
         return self.flops_per_pixel() * shape[0] * shape[1] / 1e9
 
 

@@ -2,6 +2,8 @@
 
 Any change to the arithmetic of the pipeline moves the reference figures (they agree to ~1e-12 between 1
 and 2 threads); a change that is meant to move them is checked against the bench's truth first."""
+import re
+
 import numpy as np
 import pytest
 
@@ -22,6 +24,11 @@ def test_stages_are_timed_and_the_result_matches_the_reference(pinhole_bench):
     assert cal.meta["timings"]["total_s"] >= sum(cal.meta["timings"][f"{s}_s"] for s in stages) - 0.01
     for s in stages + ["total"]:
         assert sum(line.startswith(f"  {s.replace('_', ' ')}: ") and line.endswith(" s") for line in lines) == 1
+    # numbers for people: no float repr (7+ significant digits) and no -0.0 in the log
+    long = [line for line in lines for x in re.findall(r"-?\d+\.\d+", line)
+            if len(x.lstrip("-").replace(".", "").lstrip("0")) >= 7 or x == "-0.0"]
+    assert not long, long
+    assert any(line.startswith("  registration: view shift (") for line in lines)
     psi_sums, std_sum, flat_sum, n_bad, flat_rms = REFERENCE
     assert cal.psi.astype(np.float64).sum((1, 2, 3, 4, 5)) == pytest.approx(psi_sums, rel=1e-6)
     assert cal.psi_std.astype(np.float64).sum() == pytest.approx(std_sum, rel=1e-6)

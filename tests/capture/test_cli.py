@@ -24,7 +24,7 @@ def test_capture_shots_with_truth_and_verify(tmp_path, capsys):
         assert (truth / name).is_file()
     gains = np.array(json.loads((truth / "light.json").read_text())["led_gains"])
     assert gains.shape == (5, 5, 3) and 0.8 <= gains.min() < gains.max() <= 1.2
-    # the "done when": lfcam reconstruct accepts the captured session (exposure 50 ms against ψ per 1 s)
+    # lfcam reconstruct accepts the captured session (exposure 50 ms against ψ per 1 s)
     rc = main(["reconstruct", str(out), "--calibration", str(truth / "calibration.npz"), "--method", "min-norm",
                "--out", str(tmp_path / "rec")])
     assert rc == 0

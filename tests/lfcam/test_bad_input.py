@@ -248,7 +248,7 @@ def test_options_out_of_range_are_refused_when_parsed(tmp_path, capsys, argv, op
 
 
 def test_exposure_zero_is_not_replaced_by_the_default(tmp_path, capsys):
-    # it used to become 0.05 s silently ("a.exposure or 0.05")
+    # refused, not silently replaced by 0.05 s (as "a.exposure or 0.05" would)
     refused(capsys, *CAPTURE, "--exposure", "0", "--out", tmp_path / "s", match="--exposure: expected seconds > 0")
     assert main([*CAPTURE, "--exposure", "0.02", "--darks", "0", "--size", "8x8", "--out", str(tmp_path / "s")]) == 0
     m = json.loads((tmp_path / "s" / "session.json").read_text())
