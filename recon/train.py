@@ -798,7 +798,10 @@ def _checkpoint(cfg, out, model, opt, state, sampler, gen, rank, world, average=
 def _card(cfg: TrainConfig, state: dict) -> dict:
     """What a model file says of its training: steps, hours and the data recipe."""
     d = cfg.data
+    from recon.data import find_light_fields
+
     return {"steps": state["step"], "hours": round(state["hours"], 4), "train": d.train,
+            "train_lightfields": [p.stem for p in find_light_fields(d.train)] if d.train else [],
             "synthetic_share": d.synthetic_share, "synthetic_textures": d.synthetic_textures,
             "angular_windows": d.angular_windows, "shear_max": d.shear_max, "n_shots": d.n_shots,
             **({"pixel_dropout": d.pixel_dropout} if d.pixel_dropout else {}),

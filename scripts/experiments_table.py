@@ -94,6 +94,8 @@ FINDINGS = {
     "draft-n3": "draft rung for N = 3 (K = 2, F = 24, 3 layers, 31 GFLOP), from scratch, anytime loss, distilled half "
                 "from cf-hqs-n3: 21.02 dB at step 500 (then 20.61 / 20.06 / 20.23 at 750 / 1000 / 1250), "
                 "0.93 s CPU per 376×541 light field at one thread",
+    "draft-n1": "draft rung for N = 1 (K = 2, F = 24, 3 layers), from scratch, anytime loss, distilled half from "
+                "cf-hqs-n1: 21.69 dB at step 2500, 1.12 s CPU per 376×541 light field at one thread",
 }
 
 

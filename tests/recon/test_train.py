@@ -352,3 +352,14 @@ def test_a_camera_psi_run_trains_and_records_its_family(tmp_path, tiny_cfg):
     out = train(cfg, progress=False)
     card = json.loads((out / "model.json").read_text())["card"]
     assert card["psi"] == "camera" and card["camera"]["gain"] == [0.5, 2.0] and card["val_ccm"] == "interpolated"
+
+
+def test_the_card_names_the_real_light_fields_a_run_trains_on(tmp_path, tiny_cfg):
+    from recon.train import _card
+
+    for name in ("bikes", "chess", "desk"):
+        (tmp_path / "lfs" / name).mkdir(parents=True)
+    cfg = load_config(tiny_cfg(tmp_path, "a"), [f'data.train=["{tmp_path / "lfs"}"]'])
+    assert _card(cfg, {"step": 3, "hours": 0.1})["train_lightfields"] == ["bikes", "chess", "desk"]
+    synthetic = load_config(tiny_cfg(tmp_path, "b"), ["data.train=[]"])
+    assert _card(synthetic, {"step": 3, "hours": 0.1})["train_lightfields"] == []
