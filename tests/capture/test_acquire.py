@@ -214,3 +214,31 @@ def test_a_signal_whose_exception_is_lost_still_stops_the_capture(rig, tmp_path)
         assert len(Session.open(out).frames) == 3 and any("incomplete" in p for p in verify_session(out))
     finally:
         signal.signal(signal.SIGTERM, previous)
+
+
+def test_the_cover_prompt_asks_once_before_the_darks_and_once_after_them(rig, tmp_path):
+    from capture.acquire import Cover
+
+    asked = []
+    cover = Cover(prompt=asked.append)
+    plan = shots_plan(default_positions_um(2, rig.mapping), exposure=0.02, darks=2)
+    taken = []
+    acquire(tmp_path / "s", plan, rig.camera, rig.stage, rig.light, rig.mapping, cover=cover, progress=False,
+            on_frame=lambda step, rec: taken.append((len(asked), step.role)))
+    assert [m.split(" (")[0].split(" and")[0] for m in asked] == ["Cover the lens", "Uncover the lens"]
+    assert all(m.endswith("press Enter: ") for m in asked)
+    # both darks after the first prompt, every scene shot after the second
+    assert [n for n, role in taken if role == "dark"] == [1, 1]
+    assert {n for n, role in taken if role != "dark"} == {2}
+
+
+def test_the_cover_prompt_without_a_terminal_says_how_to_go_on(rig, tmp_path):
+    from capture.acquire import Cover
+
+    def no_terminal(msg):
+        raise EOFError
+
+    plan = shots_plan(default_positions_um(1, rig.mapping), exposure=0.02, darks=1)
+    with pytest.raises(StageError, match="--darks 0"):
+        acquire(tmp_path / "s", plan, rig.camera, rig.stage, rig.light, rig.mapping, cover=Cover(prompt=no_terminal),
+                progress=False)
