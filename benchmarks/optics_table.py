@@ -161,15 +161,9 @@ def assign(cells: list[Cell], learned: list[str], fixed: list[str]) -> tuple[dic
 
 def learned_optics(model: str, ccm: str):
     """The learned optics of ``model``, seen through ``ccm`` (their CFA and 𝒟 unchanged)."""
-    from optics.learned import LearnedOptics
     from recon.models import load_optics
 
-    optics = load_optics(model)
-    if optics.ccm == ccm:
-        return optics
-    other = LearnedOptics.from_json(dict(optics.to_json(), ccm=ccm))
-    other.load_state_dict(optics.state_dict())
-    return other.eval()
+    return load_optics(model).seen_through(ccm).eval()
 
 
 # --- rendering and reconstructing -------------------------------------------------------------

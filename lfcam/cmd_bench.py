@@ -15,7 +15,10 @@ the times somewhat (per-call overheads are scaled too: at 48x64 the learned mode
 hqs-tv by up to 1.4-1.8x; docs/benchmarks.md).
 
 --optics MODEL renders the shots through a learned-optics model's CFA and a draw of its mask
-distribution (through its own CCM model) instead; the configurations stay the shipped ones.
+distribution (through its own CCM model) instead; the configurations stay the shipped ones. A shipped
+model trained with learned optics is always measured on the shots through its own optics, at x1 and
+its shipped settings, drawn as a star labelled "learned optics" and kept off the front (another
+camera); --stability sweeps it through its own optics too.
 
 LIGHTFIELD: a folder of views, a light field .npz, dead-leaves[:SEED[:HxW]], or "sample" (the
 shipped Begonia crop). Default: dead-leaves:1 and sample, both at --size (centre crop).
@@ -178,11 +181,11 @@ def run(a: argparse.Namespace) -> int:
     results = []
     for name, lf in scenes:
         for N in shots:
-            s, p = bench.simulate_shots(lf, N, seed=a.seed, optics=optics)
-            bench.warm_up(s, p, threads)
+            shots_for = bench.SceneShots(lf, N, a.seed, optics)     # a learned-optics model: through its own
+            bench.warm_up(*shots_for.base, threads)
             for cfg in selected(N):
                 bar.set_description(f"{name}, N={N}: {cfg.label}"[:60])
-                results.append(bench.measure(cfg, s, p, lf, threads, scene=name, clock=a.clock))
+                results.append(bench.measure(cfg, *shots_for(cfg), lf, threads, scene=name, clock=a.clock))
                 bar.update(1)
     bar.close()
     if not results:

@@ -155,6 +155,15 @@ class LearnedOptics(nn.Module):
     def project_(self) -> None:
         self.cfa.project_()
 
+    def seen_through(self, ccm: str) -> "LearnedOptics":
+        """These optics (the same CFA tile and 𝒟, the same view shift) seen through the CCM model
+        ``ccm``; ``self`` when it is already theirs."""
+        if ccm == self.ccm:
+            return self
+        other = LearnedOptics.from_json(dict(self.to_json(), ccm=ccm))
+        other.load_state_dict(self.state_dict())
+        return other.train(self.training)
+
     def geometry(self, n_shots: int) -> modulation.MaskGeometry:
         return modulation.MaskGeometry(view_shift=self.view_shift, offsets=modulation.default_offsets(n_shots))
 

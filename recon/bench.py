@@ -13,6 +13,10 @@ the pixel count (per-pixel data steps, convolutions, TV sweeps).
 the model ladder of each N (:func:`ladder`: draft, standard and best, each model at its shipped
 settings) and each model's anytime curve (:func:`anytime_curves`).
 
+A shipped model trained with learned optics (its card's ``optics``) is another camera: its
+configurations (``Configuration.optics`` ``learned``) are measured on the shots through its own
+CFA and mask distribution (:class:`SceneShots`), drawn as stars and kept off the front.
+
 Anytime points: an unrolled model stopped after k < K iterations (``UnrolledHQS.stop_after``)
 gives an output V_k. Such an output is only a method to use if the model was trained with a loss
 on every iterate (its card then says ``anytime_loss``); otherwise the points are measured and
@@ -52,6 +56,8 @@ class Configuration:
     ``iterations``: the HQS-TV iteration count, or for a learned model the anytime iterate k
     (stop after k of its K iterations); None for a model's full K.
     ``self_ensemble`` / ``consistency_steps``: None for the classical methods.
+    ``optics``: ``fixed`` (the bench's shots) or ``learned``, a model trained with learned optics,
+    measured on shots through its own CFA and mask distribution (:class:`SceneShots`).
     """
 
     label: str                        # e.g. "cf-hqs-n3 ×2 +cons"
@@ -61,6 +67,7 @@ class Configuration:
     consistency_steps: int | None = None
     iterations: int | None = None
     n_shots: int = 1
+    optics: str = "fixed"
 
     @property
     def learned(self) -> bool:
@@ -70,6 +77,11 @@ class Configuration:
     def anytime(self) -> bool:
         """An intermediate iterate V_k of an unrolled model (k < K)."""
         return self.learned and self.iterations is not None
+
+    @property
+    def learned_optics(self) -> bool:
+        """A model trained with learned optics: another camera, measured through its own optics."""
+        return self.optics == "learned"
 
 
 @dataclass(frozen=True)
@@ -110,6 +122,11 @@ def models_for(method: str, n_shots: int) -> list[str]:
     return names
 
 
+def has_learned_optics(model: str) -> bool:
+    """Whether the model was trained with learned optics (its card has an ``optics`` entry)."""
+    return "optics" in _model_json(model).get("card", {})
+
+
 def anytime_valid(model: str) -> bool:
     """Whether the model's intermediate iterates are outputs to use: trained with a loss on each."""
     return bool(_model_json(model).get("card", {}).get("anytime_loss"))
@@ -127,6 +144,9 @@ def configurations(n_shots: int, quick: bool = False) -> list[Configuration]:
     with consistency steps; and each cf-hqs model's anytime iterates k = 1..K−1 (self-ensemble 1,
     no consistency steps). ``quick``: hqs-tv at 10 iterations only, each cf-hqs model at its own
     setting and at self-ensemble 1 without consistency steps, no anytime points.
+    A model trained with learned optics (:func:`has_learned_optics`) is another camera, not a
+    setting of this one: it is measured at its own setting and at self-ensemble 1 without
+    consistency steps only, marked ``optics = "learned"``.
     """
     N = n_shots
     out = [Configuration("min-norm", "min-norm", n_shots=N)]
@@ -135,10 +155,16 @@ def configurations(n_shots: int, quick: bool = False) -> list[Configuration]:
     for model in models_for("ss-hqs", N):
         cfg = _model_json(model)["config"]
         se, cons = int(cfg.get("self_ensemble", 1)), int(cfg.get("consistency_steps", 0))
-        out.append(Configuration(_learned_label(model, se, cons), "ss-hqs", model, se, cons, n_shots=N))
+        out.append(Configuration(_learned_label(model, se, cons), "ss-hqs", model, se, cons, n_shots=N,
+                                 optics="learned" if has_learned_optics(model) else "fixed"))
     for model in models_for("cf-hqs", N):
         cfg = _model_json(model)["config"]
         own_se, own_cons = int(cfg.get("self_ensemble", 1)), int(cfg.get("consistency_steps", 0))
+        if has_learned_optics(model):
+            for se, cons in sorted({(1, 0), (own_se, own_cons)}):
+                out.append(Configuration(_learned_label(model, se, cons), "cf-hqs", model, se, cons, n_shots=N,
+                                         optics="learned"))
+            continue
         steps = own_cons or CONSISTENCY_STEPS
         if quick:
             pairs = sorted({(1, 0), (own_se, own_cons)})
@@ -204,6 +230,31 @@ def simulate_shots(lf: np.ndarray, n_shots: int, seed: int = 0, ccm: str = "inde
     return (shots.numpy() * s).astype(np.float32), (psi * s).astype(np.float32)
 
 
+class SceneShots:
+    """The measurements of one scene ``lf [U, V, H, W, 3]`` for N = ``n_shots`` that each
+    configuration is measured on (:func:`simulate_shots`, seed ``seed``, noiseless).
+
+    ``base``: the bench's shots and ψ (Bayer RGGB × U(0, 1) through ``ccm``, or ``optics``, learned
+    optics for ``lfcam bench --optics``). A configuration of a model trained with learned optics
+    (``Configuration.learned_optics``) gets the shots through that model's own optics instead: its
+    CFA tile and a draw of its mask distribution through its own CCM model, the same seed, as
+    ``lfcam bench --optics MODEL`` takes them; drawn once per model."""
+
+    def __init__(self, lf: np.ndarray, n_shots: int, seed: int = 0, optics=None, ccm: str = "independent"):
+        self.lf, self.n_shots, self.seed = lf, n_shots, seed
+        self.base = simulate_shots(lf, n_shots, seed=seed, ccm=ccm, optics=optics)
+        self._own: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+
+    def __call__(self, cfg: Configuration) -> tuple[np.ndarray, np.ndarray]:
+        """Shots ``[N, H, W]`` and ψ ``[N, U, V, H, W, 3]`` for ``cfg``."""
+        if not cfg.learned_optics or cfg.model is None:
+            return self.base
+        if cfg.model not in self._own:
+            from recon.models import load_optics
+            self._own[cfg.model] = simulate_shots(self.lf, self.n_shots, seed=self.seed, optics=load_optics(cfg.model))
+        return self._own[cfg.model]
+
+
 def reconstruct(method, shots: np.ndarray, psi: np.ndarray) -> np.ndarray:
     """``[U, V, H, W, 3]`` by :func:`recon.pipeline.run` (tiled as ``lfcam reconstruct`` tiles)."""
     from recon.pipeline import Inputs, run
@@ -259,16 +310,16 @@ def run_bench(scenes: Iterable[tuple[str, np.ndarray]], shots: Sequence[int], qu
               threads: int = 1, seed: int = 0, progress: Callable[[Configuration, str], None] | None = None,
               clock: str = "wall", optics=None) -> list[Result]:
     """Measure every configuration for each N in ``shots`` on each ``(name, lf)`` scene (shots through
-    ``optics``, learned optics, if given: :func:`simulate_shots`)."""
+    ``optics``, learned optics, if given, and a learned-optics model's through its own: :class:`SceneShots`)."""
     results = []
     for name, lf in scenes:
         for N in shots:
-            s, p = simulate_shots(lf, N, seed=seed, optics=optics)
-            warm_up(s, p, threads)
+            shots_for = SceneShots(lf, N, seed, optics)
+            warm_up(*shots_for.base, threads)
             for cfg in configurations(N, quick=quick):
                 if progress:
                     progress(cfg, name)
-                results.append(measure(cfg, s, p, lf, threads, scene=name, clock=clock))
+                results.append(measure(cfg, *shots_for(cfg), lf, threads, scene=name, clock=clock))
     return results
 
 
@@ -325,7 +376,10 @@ def load_scene(spec: str, size: tuple[int, int] | None = None) -> tuple[str, np.
 # --- the front, the table, the chart ----------------------------------------------------------
 
 def front_eligible(r: Result) -> bool:
-    """Anytime iterates are on the front only when the model was trained to make them outputs."""
+    """Anytime iterates are on the front only when the model was trained to make them outputs; a
+    model with learned optics never is (another camera's shots: not a choice for this one's)."""
+    if r.config.learned_optics:
+        return False
     return not r.config.anytime or anytime_valid(r.config.model)
 
 
@@ -425,7 +479,7 @@ def machine() -> str:
 
 CSV_COLUMNS = ("scene", "n_shots", "label", "method", "model", "self_ensemble", "consistency_steps",
                "iterations", "anytime", "on_front", "psnr", "epi_ssim", "seconds", "seconds_per_lf",
-               "height", "width", "threads", "clock")
+               "height", "width", "threads", "clock", "optics")
 
 
 def _front_set(results: Sequence[Result]) -> set[int]:
@@ -444,7 +498,8 @@ def rows(results: Sequence[Result]) -> list[dict]:
                     "iterations": "" if c.iterations is None else c.iterations, "anytime": int(c.anytime),
                     "on_front": int(id(r) in front), "psnr": round(r.psnr, 3), "epi_ssim": round(r.epi_ssim, 4),
                     "seconds": round(r.seconds, 4), "seconds_per_lf": round(r.seconds_per_lf, 3),
-                    "height": r.shape[2], "width": r.shape[3], "threads": r.threads, "clock": r.clock})
+                    "height": r.shape[2], "width": r.shape[3], "threads": r.threads, "clock": r.clock,
+                    "optics": c.optics})
     return out
 
 
@@ -502,11 +557,20 @@ def claim(results: Sequence[Result], margin_db: float = 2.0) -> list[dict]:
 # one colour per method, one marker per N
 METHOD_COLOURS = {"min-norm": "#7f7f7f", "hqs-tv": "#1f77b4", "ss-hqs": "#2ca02c", "cf-hqs": "#d62728"}
 N_MARKERS = {1: "o", 2: "s", 3: "^", 4: "D", 5: "v", 6: "P"}
+# a model with learned optics: its own colour and a star, whatever its method and N
+LEARNED_OPTICS_COLOUR, LEARNED_OPTICS_MARKER = "#9467bd", "*"
+LEARNED_OPTICS_LABEL = "learned optics"
 
 
 def _short(r: Result) -> str:
-    """A point's label on the chart: the configuration without the (shared) method prefix noise."""
-    return r.config.label.replace("cf-hqs-", "").replace("ss-hqs-", "ss-")
+    """A point's label on the chart: the configuration without the (shared) method prefix noise,
+    and ``· learned optics`` for a model trained with learned optics."""
+    text = r.config.label.replace("cf-hqs-", "").replace("ss-hqs-", "ss-")
+    return f"{text} · {LEARNED_OPTICS_LABEL}" if r.config.learned_optics else text
+
+
+def _colour(r: Result) -> str:
+    return LEARNED_OPTICS_COLOUR if r.config.learned_optics else METHOD_COLOURS.get(r.config.method, "black")
 
 
 def plot_speed_accuracy(results: Sequence[Result], path: str | Path, title: str | None = None) -> dict:
@@ -521,9 +585,12 @@ def plot_speed_accuracy(results: Sequence[Result], path: str | Path, title: str 
       ``anytime_loss``) are filled and may be on the front; the others are hollow, labelled once
       (k = 1…K−1) and kept off it.
 
+    * the points of models trained with learned optics (``Configuration.learned_optics``, measured
+      through their own optics): a purple star each, labelled "· learned optics"; off the front.
+
     Returns what each panel drew, by (scene, N): ``ladder`` [(rung, result)], ``curves``
     {model: [results]}, ``front`` [results], ``lines`` {``ladder`` / ``anytime:MODEL``: (xs, ys)
-    as plotted}."""
+    as plotted}, ``learned_optics`` [results]."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -562,6 +629,10 @@ def plot_speed_accuracy(results: Sequence[Result], path: str | Path, title: str 
         if any(r.config.anytime and front_eligible(r) for r in results):
             handles.append(Line2D([], [], color="black", lw=0.6, marker="o", ms=5, alpha=0.7,
                                   label="iterate trained as an output (anytime loss): on the front when not beaten"))
+    if any(r.config.learned_optics for r in results):
+        handles.append(Line2D([], [], ls="", marker=LEARNED_OPTICS_MARKER, ms=11, color=LEARNED_OPTICS_COLOUR,
+                              label=f"{LEARNED_OPTICS_LABEL}: a model's shots through its own CFA and mask "
+                                    "distribution (another camera: off the front)"))
     fig.legend(handles=handles, loc="lower center", ncol=math.ceil(len(handles) / 2), fontsize=8, frameon=False)
     r0 = results[0] if results else None
     clock = "CPU time" if r0 is not None and r0.clock == "cpu" else "wall-clock time"
@@ -593,7 +664,7 @@ def _panel(ax, g: Sequence[Result], N: int) -> dict:
     """One scene and N: the points, the anytime curves, the ladder, the front, the labels, the axes.
     Returns what it drew (see :func:`plot_speed_accuracy`)."""
     mk = N_MARKERS.get(N, "x")
-    shown = [r for r in g if front_eligible(r)]
+    shown = [r for r in g if front_eligible(r) or r.config.learned_optics]
     floor = _axis_floor(shown)
 
     def y(r):
@@ -606,9 +677,10 @@ def _panel(ax, g: Sequence[Result], N: int) -> dict:
         ax.step([r.seconds_per_lf for r in front], [y(r) for r in front], where="post",
                 color="black", lw=1.0, alpha=0.5, zorder=1)
     for r in shown:
-        ax.scatter(r.seconds_per_lf, y(r), marker=mk, s=60 if id(r) in on else 34,
-                   color=METHOD_COLOURS.get(r.config.method, "black"),
-                   edgecolor="black" if id(r) in on else "none", linewidth=1.0, zorder=3)
+        star = r.config.learned_optics
+        ax.scatter(r.seconds_per_lf, y(r), marker=LEARNED_OPTICS_MARKER if star else mk,
+                   s=130 if star else 60 if id(r) in on else 34, color=_colour(r),
+                   edgecolor="black" if id(r) in on or star else "none", linewidth=0.6 if star else 1.0, zorder=3)
     curves = anytime_curves(g)
     for model, chain in curves.items():
         c = METHOD_COLOURS.get(chain[0].config.method, "black")
@@ -643,7 +715,8 @@ def _panel(ax, g: Sequence[Result], N: int) -> dict:
     ax.set_xlabel("seconds per light field (376×541 px × 5×5 views), log scale")
     ax.set_ylabel("PSNR (dB)")
     ax.grid(True, which="both", alpha=0.25)
-    return {"ladder": rungs, "curves": curves, "front": front, "lines": lines}
+    return {"ladder": rungs, "curves": curves, "front": front, "lines": lines,
+            "learned_optics": [r for r in shown if r.config.learned_optics]}
 
 
 def _axis_floor(results: Sequence[Result], gap_db: float = 6.0) -> float | None:
@@ -701,7 +774,7 @@ def _label_points(ax, results: Sequence[Result], floor: float | None = None, fon
         _, dx, dy, ha, b = best
         boxes.append(b)
         ax.annotate(text, (r.seconds_per_lf, y(r)), xytext=(dx, dy), textcoords="offset points", ha=ha,
-                    fontsize=fontsize, color=METHOD_COLOURS.get(r.config.method, "black"), annotation_clip=False,
+                    fontsize=fontsize, color=_colour(r), annotation_clip=False,
                     fontweight="bold" if rung else "normal")
 
 
@@ -712,7 +785,8 @@ def results_from_rows(rows_: Iterable[dict]) -> list[Result]:
         def opt(k):
             return int(d[k]) if str(d.get(k, "")) not in ("", "None") else None
         cfg = Configuration(d["label"], d["method"], d.get("model") or None, opt("self_ensemble"),
-                            opt("consistency_steps"), opt("iterations"), int(d["n_shots"]))
+                            opt("consistency_steps"), opt("iterations"), int(d["n_shots"]),
+                            optics=d.get("optics") or "fixed")
         out.append(Result(cfg, float(d["psnr"]), float(d["epi_ssim"]), float(d["seconds"]),
                           float(d["seconds_per_lf"]), d["scene"], (5, 5, int(d["height"]), int(d["width"])),
                           int(d.get("threads") or 1), d.get("clock") or "wall"))

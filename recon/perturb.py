@@ -42,6 +42,7 @@ Perturbations (``level`` in brackets)
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
 import torch
@@ -57,12 +58,16 @@ MAX_DISPARITY = 4.0   # px per view: the margin of a Scene covers shears up to t
 
 @dataclass(frozen=True)
 class ShotsConfig:
-    """How the unperturbed shots are taken."""
+    """How the unperturbed shots are taken.
+
+    ``optics``: learned optics (:class:`optics.learned.LearnedOptics`) whose CFA tile and mask
+    distribution replace ``cfa`` and the U(0, 1) mask, seen through ``ccm``; None for fixed optics."""
 
     n_shots: int = 1
     ccm: str = "independent"
     cfa: str = "RGGB"
     seed: int = 0
+    optics: Any = None
 
 
 @dataclass
@@ -135,11 +140,19 @@ def _generators(seed: int) -> dict[str, torch.Generator]:
 
 
 def _cfa(cfg: ShotsConfig, shape: tuple[int, int]) -> torch.Tensor:
+    if cfg.optics is not None:
+        with torch.no_grad():
+            return cfg.optics.cfa(shape).float()
     return cfa_mod.make(cfg.cfa, shape)
 
 
 def _draw_psi(cfg: ShotsConfig, views, shape, ccm: str | None = None) -> torch.Tensor:
-    psi, _ = modulation.sample(ccm or cfg.ccm, cfg.n_shots, views, _cfa(cfg, shape), _generators(cfg.seed)["psi"])
+    g = _generators(cfg.seed)["psi"]
+    if cfg.optics is not None:
+        with torch.no_grad():
+            psi: torch.Tensor = cfg.optics.seen_through(ccm or cfg.ccm).psi(cfg.n_shots, views, shape, g)
+        return psi.float()
+    psi, _ = modulation.sample(ccm or cfg.ccm, cfg.n_shots, views, _cfa(cfg, shape), g)
     return psi
 
 
@@ -214,11 +227,16 @@ def mask_psi(cfg: ShotsConfig, views: tuple[int, int], shape: tuple[int, int], s
     model = cfg.ccm if cfg.ccm in ("pinhole", "interpolated") else "pinhole"
     if abs(shift) > max_shift:
         raise ValueError(f"a misregistration of {shift} px exceeds the {max_shift} px the mask is drawn for")
-    geometry = modulation.MaskGeometry(offsets=modulation.default_offsets(cfg.n_shots))
+    geometry = cfg.optics.geometry(cfg.n_shots) if cfg.optics is not None else \
+        modulation.MaskGeometry(offsets=modulation.default_offsets(cfg.n_shots))
     pad = int(np.ceil(max_shift)) + 1
     o = tuple(c + pad for c in geometry.resolved_origin(views))
     hm, wm = geometry.mask_shape(views, shape)
-    mask = modulation.random_mask((hm + 2 * pad, wm + 2 * pad), _generators(cfg.seed)["psi"])
+    if cfg.optics is not None:                 # a sample of the learned mask distribution per mask pixel
+        with torch.no_grad():
+            mask = cfg.optics.draw_mask((hm + 2 * pad, wm + 2 * pad), _generators(cfg.seed)["psi"]).float()
+    else:
+        mask = modulation.random_mask((hm + 2 * pad, wm + 2 * pad), _generators(cfg.seed)["psi"])
     moved = replace(geometry, origin=(o[0] + shift, o[1] + shift))
     psi = modulation.separable(mask, views, _cfa(cfg, shape), moved, interpolated=(model == "interpolated"))
     return psi, model

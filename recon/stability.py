@@ -16,6 +16,12 @@ overexposed (clipped) before g = 1 and g = 0.1 get noisy. ``stability.csv`` flag
 
 Methods: min-norm, hqs-tv at one iteration count, and each shipped ss-hqs / cf-hqs model that
 serves N at its own settings (:func:`stability_configurations`, from :mod:`recon.bench`).
+
+A model trained with learned optics (``Configuration.learned_optics``) is another camera: its
+measurements are taken through its own optics (:func:`shots_config`: its CFA tile and mask
+distribution, at its own CCM model where the others have ``independent`` ψ), each perturbation
+applied to them alike; it is compared with hqs-tv on the fixed optics' shots at the same level.
+Its rows say ``optics = learned`` and its curves are drawn with a star.
 """
 from __future__ import annotations
 
@@ -31,7 +37,7 @@ import numpy as np
 import torch
 
 from recon import bench
-from recon.perturb import MAX_DISPARITY, Scene, ShotsConfig, make_scene, perturb, scene_margin
+from recon.perturb import MAX_DISPARITY, Scene, ShotsConfig, Trial, make_scene, perturb, scene_margin
 
 FAIL_DB = 25.0
 
@@ -73,7 +79,7 @@ QUICK_SIZE = (32, 48)
 
 CSV_COLUMNS = ("scene", "n_shots", "sweep", "level", "label", "method", "model", "psnr", "epi_ssim",
                "seconds", "finite", "in_range", "valid", "below_hqs_tv", "below_fail_db",
-               "falls_below_hqs_tv", "falls_below_fail_db", "height", "width", "threads")
+               "falls_below_hqs_tv", "falls_below_fail_db", "height", "width", "threads", "optics")
 
 
 def level_text(sweep: str, level) -> str:
@@ -136,7 +142,7 @@ class Point:
                 "valid": int(self.valid), "below_hqs_tv": int(self.below_hqs_tv),
                 "below_fail_db": int(self.below_fail_db), "falls_below_hqs_tv": int(self.falls_below_hqs_tv),
                 "falls_below_fail_db": int(self.falls_below_fail_db), "height": self.shape[0],
-                "width": self.shape[1], "threads": self.threads}
+                "width": self.shape[1], "threads": self.threads, "optics": c.optics}
 
 
 def score(cfg: bench.Configuration, method, trial, threads: int, scene: str, n_shots: int, sweep: str,
@@ -192,16 +198,39 @@ def mark_failures(points: Sequence[Point]) -> None:
                         p.falls_below_fail_db = True
 
 
+def shots_config(cfg: bench.Configuration, n_shots: int, seed: int = 0) -> ShotsConfig:
+    """How the unperturbed shots are taken for ``cfg``: Bayer RGGB × U(0, 1) through independent ψ,
+    or for a model trained with learned optics its own optics (its CFA tile and mask distribution,
+    :func:`recon.models.load_optics`) through its own CCM model."""
+    if not cfg.learned_optics or cfg.model is None:
+        return ShotsConfig(n_shots=n_shots, seed=seed)
+    from recon.models import load_optics
+
+    optics = load_optics(cfg.model)
+    return ShotsConfig(n_shots=n_shots, ccm=optics.ccm, seed=seed, optics=optics)
+
+
 def sweep_points(scene: Scene, n_shots: int, methods: Sequence[tuple[bench.Configuration, Callable]],
                  sweeps: dict[str, list], threads: int = 1, seed: int = 0,
                  progress: Callable[[str], None] | None = None) -> list[Point]:
-    """Every method at every level of every sweep on one scene, for N shots (failures not yet marked)."""
+    """Every method at every level of every sweep on one scene, for N shots (failures not yet marked);
+    the methods of one optics (:func:`shots_config`) reconstruct the same perturbed measurement."""
+    def optics_key(cfg: bench.Configuration) -> str | None:
+        return cfg.model if cfg.learned_optics else None
+
+    shots: dict[str | None, ShotsConfig] = {}
+    for cfg, _ in methods:
+        if optics_key(cfg) not in shots:
+            shots[optics_key(cfg)] = shots_config(cfg, n_shots, seed)
     out = []
     for sweep, levels in sweeps.items():
         for level in levels:
-            trial = perturb(sweep, scene, level, ShotsConfig(n_shots=n_shots, seed=seed))
+            trials: dict[str | None, Trial] = {}
             for cfg, method in methods:
-                out.append(score(cfg, method, trial, threads, scene.name, n_shots, sweep, level))
+                key = optics_key(cfg)
+                if key not in trials:
+                    trials[key] = perturb(sweep, scene, level, shots[key])
+                out.append(score(cfg, method, trials[key], threads, scene.name, n_shots, sweep, level))
                 if progress:
                     progress(f"{scene.name} N={n_shots} {sweep} {level_text(sweep, level)} {cfg.label}")
     return out
@@ -293,7 +322,8 @@ def points_from_rows(rows: Iterable[dict]) -> list[Point]:
     re-plot a saved table."""
     out = []
     for r in rows:
-        cfg = bench.Configuration(r["label"], r["method"], r.get("model") or None, n_shots=int(r["n_shots"]))
+        cfg = bench.Configuration(r["label"], r["method"], r.get("model") or None, n_shots=int(r["n_shots"]),
+                                  optics=r.get("optics") or "fixed")
         out.append(Point(r["scene"], int(r["n_shots"]), r["sweep"], r["level"], cfg, float(r["psnr"]),
                          float(r["epi_ssim"]), float(r["seconds"]), bool(int(r["finite"])),
                          bool(int(r["in_range"])), (int(r["height"]), int(r["width"])), int(r["threads"]),
@@ -358,6 +388,7 @@ def plot_sweep(points: Sequence[Point], path: Path) -> None:
     colours = {lab: plt.get_cmap("tab10")(i % 10) for i, lab in enumerate(labels)}
     colours.update({p.config.label: bench.METHOD_COLOURS[p.config.method] for p in points
                     if p.config.method in ("min-norm", "hqs-tv")})
+    colours.update({p.config.label: bench.LEARNED_OPTICS_COLOUR for p in points if p.config.learned_optics})
     fig, axes = plt.subplots(1, len(scenes), figsize=(4.6 * len(scenes) + 2.6, 4.0), squeeze=False, sharey=True)
     finite = [p.psnr for p in points if math.isfinite(p.psnr)]
     lo = min([FAIL_DB - 3, *finite]) - 1
@@ -373,7 +404,9 @@ def plot_sweep(points: Sequence[Point], path: Path) -> None:
             c = colours[lab]
             xs = [x_of[p.level] for p in curve]
             ys = [p.psnr if p.valid else np.nan for p in curve]
-            ax.plot(xs, ys, "-o", color=c, ms=3.5, lw=1.4, label=lab)
+            star = curve[0].config.learned_optics
+            ax.plot(xs, ys, "-", marker=bench.LEARNED_OPTICS_MARKER if star else "o", color=c,
+                    ms=8 if star else 3.5, lw=1.4, label=lab)
             for p in curve:
                 x = x_of[p.level]
                 if not p.valid:
@@ -391,7 +424,10 @@ def plot_sweep(points: Sequence[Point], path: Path) -> None:
         ax.set_title(f"{scene} ({h}×{w} px crop)", fontsize=9)
         ax.grid(True, alpha=0.25)
     axes[0][0].set_ylabel("PSNR (dB)")
-    handles = [Line2D([], [], color=colours[lab], marker="o", ms=3.5, label=lab) for lab in labels]
+    learned = {p.config.label for p in points if p.config.learned_optics}
+    handles = [Line2D([], [], color=colours[lab], marker=bench.LEARNED_OPTICS_MARKER if lab in learned else "o",
+                      ms=8 if lab in learned else 3.5,
+                      label=f"{lab} ({bench.LEARNED_OPTICS_LABEL})" if lab in learned else lab) for lab in labels]
     handles += [Line2D([], [], ls="", marker="o", ms=9, mfc="none", mec="black", label="falls below hqs-tv"),
                 Line2D([], [], ls="", marker="v", ms=7, color="grey", mec="black", label=f"falls below {FAIL_DB:g} dB"),
                 Line2D([], [], ls="", marker="x", ms=7, color="red", mew=2, label="output not finite / not in [0, 1]")]

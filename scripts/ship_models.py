@@ -295,17 +295,18 @@ def front_results(name: str, n_shots: int, val: str, threads: int = 1, clock: st
     (:func:`recon.bench.configurations`: self-ensemble 1, 2, 8 with and without consistency steps,
     its anytime iterates), measured as the shipped front was (docs/benchmarks.md: the central
     48×64 px of ``val`` and of dead leaves seed 1, noiseless independent ψ seed 0, one warm-up,
-    ``threads`` torch threads, ``clock`` time)."""
+    ``threads`` torch threads, ``clock`` time; a model trained with learned optics on the shots
+    through its own optics, :class:`recon.bench.SceneShots`)."""
     from recon import bench
 
     results = []
     for spec in (val, *FRONT_SCENES):
         scene, lf = bench.load_scene(spec, FRONT_SIZE)
-        shots, psi = bench.simulate_shots(lf, n_shots, seed=0)
-        bench.warm_up(shots, psi, threads)
+        shots_for = bench.SceneShots(lf, n_shots, seed=0)       # a learned-optics model: through its own optics
+        bench.warm_up(*shots_for.base, threads)
         for cfg in bench.configurations(n_shots):
             if cfg.model == name:
-                results.append(bench.measure(cfg, shots, psi, lf, threads, scene=scene, clock=clock))
+                results.append(bench.measure(cfg, *shots_for(cfg), lf, threads, scene=scene, clock=clock))
     return results
 
 
@@ -701,7 +702,11 @@ to train further. Validation during training (N = {card.get('n_shots')}{' drawn 
     for name, run, n, gain, file in LEARNED:
         if a.only and name not in a.only:
             continue
-        ship_learned(name, run, n, gain, file, a.val, from_shipped=a.from_shipped)
+        card = ship_learned(name, run, n, gain, file, a.val, from_shipped=a.from_shipped)
+        if card is not None and a.front:      # its points on the chart: through its own optics, off the front
+            for r in ship_front(name, n, a.val):
+                print(f"front: {r.scene}, N = {n}, {r.config.label} (learned optics): {r.psnr:.3f} dB, "
+                      f"{r.seconds_per_lf:.3f} s per light field")
 
 
 if __name__ == "__main__":

@@ -115,6 +115,22 @@ def test_json_round_trip_rebuilds_the_same_shapes():
     assert back.to_json() == opt.to_json()
 
 
+def test_optics_seen_through_another_ccm_keep_their_cfa_and_distribution():
+    opt = LearnedOptics("interpolated", seed=5, view_shift=(6.0, 6.0))
+    assert opt.seen_through("interpolated") is opt
+    pin = opt.seen_through("pinhole")
+    assert pin.ccm == "pinhole" and pin.view_shift == opt.view_shift and opt.ccm == "interpolated"
+    assert torch.equal(pin.cfa.tile, opt.cfa.tile) and pin.cfa.tile is not opt.cfa.tile
+    shape = opt.mask_shape(2, VIEWS, (8, 8))
+    mask = opt.draw_mask(shape, torch.Generator().manual_seed(0))
+    with torch.no_grad():
+        assert torch.equal(pin.draw_mask(shape, torch.Generator().manual_seed(0)), mask)
+        # the same mask through the other model: pinhole ψ, not the interpolated one
+        want = modulation.separable(mask, VIEWS, opt.cfa((8, 8)), opt.geometry(2), interpolated=False)
+        assert torch.equal(pin.psi(2, VIEWS, (8, 8), mask=mask), want)
+        assert not torch.equal(opt.psi(2, VIEWS, (8, 8), mask=mask), want)
+
+
 def test_transmittance_of_bayer_like_tile_and_uniform_mask():
     opt = LearnedOptics("independent")
     with torch.no_grad():
