@@ -20,6 +20,7 @@ NAME = "tiny-learned-n1"
 def shipped_learned(tmp_path, monkeypatch):
     """The package's shipped models replaced by one tiny model with learned optics for N = 1 whose
     CFA tile has a dark filter at (0, 0) (0 in every colour), where Bayer RGGB has red."""
+    torch.manual_seed(0)
     model = UnrolledHQS(ModelConfig(iterations=2, features=8))
     model.optics = LearnedOptics("interpolated", seed=3)
     model.optics.mask.fit_uniform_(5, seed=3)

@@ -179,6 +179,7 @@ def _tiny_learned_run(runs, name="tiny-learned", seed=3):
     from recon.models import save_model
     from recon.unrolled import ModelConfig, UnrolledHQS
 
+    torch.manual_seed(0)
     model = UnrolledHQS(ModelConfig(iterations=2, features=8))
     model.optics = LearnedOptics("interpolated", seed=seed)
     model.optics.mask.fit_uniform_(5, seed=seed)
