@@ -15,8 +15,8 @@ import argparse
 import cv2
 import numpy as np
 
-from lfio.lightfield import load
 from scenes import dead_leaves
+from scenes.source import load
 
 
 def shifts(lf: np.ndarray, win: int = 32, step: int = 24, min_response: float = 0.3) -> np.ndarray:

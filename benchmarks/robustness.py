@@ -41,7 +41,8 @@ def main():
 
     import numpy as np
 
-    from lfio.lightfield import load, save_npz
+    from lfio.lightfield import save_npz
+    from scenes.source import load
 
     sizes = a.self_ensemble or [None]
     methods = [(["--model", m] + (["--self-ensemble", str(k)] if k else []), m + (f" x{k}" if k else ""))

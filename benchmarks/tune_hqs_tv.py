@@ -14,13 +14,13 @@ import time
 import numpy as np
 import torch
 
-from lfio.lightfield import load
 from optics import cfa, modulation
 from optics.layout import channels_to_lf, lf_to_channels, psi_to_channels
 from optics.sensing import SensingOperator
 from recon.baselines import HQSTV, HQSTVParams
 from recon.metrics import psnr
 from recon.tiling import reconstruct_tiled
+from scenes.source import load
 
 
 def measure(truth, n_shots, params, tile=None):

@@ -25,7 +25,7 @@ def configure(p: argparse.ArgumentParser) -> None:
 
 
 def _load(path: str, views=None):
-    from lfio.lightfield import load
+    from scenes.source import load
 
     p = Path(path)
     if p.is_dir():

@@ -210,8 +210,8 @@ def run(a: argparse.Namespace) -> int:
     truth = _truth_path(a)
     if truth is not None:
         with stages("read truth + PSNR"):
-            from lfio.lightfield import load
             from recon.metrics import psnr as psnr_of
+            from scenes.source import load
 
             ref, _ = load(truth, views)
             if ref.shape != lf.shape:

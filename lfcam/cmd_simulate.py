@@ -58,9 +58,9 @@ def run(a: argparse.Namespace) -> int:
 
     with bar:
         progress("import")
-        from lfio.lightfield import load
         from optics import noise
         from recon.simulate import simulate
+        from scenes.source import load
 
         try:
             noise.parse(a.noise)

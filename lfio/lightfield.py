@@ -213,10 +213,11 @@ def view_grid(source: str | Path, layout: str = "auto") -> tuple[int, int]:
 
 
 def load(source: str | Path, views: tuple[int, int] = (5, 5), layout: str = "auto") -> tuple[np.ndarray, dict[str, Any]]:
-    """Load a light field from a folder of views, an ``.npz``, or ``dead-leaves[:SEED[:HxW]]``."""
+    """Load a light field from a folder of views or an ``.npz`` (files only: procedural scene specs
+    such as ``dead-leaves[:SEED[:HxW]]`` are rendered by :func:`scenes.source.load`)."""
     s = str(source)
     if s.startswith("dead-leaves"):
-        return dead_leaves_source(s, views)
+        raise LightFieldError(f"{s}: a scene spec, not a light field file; scene specs are read by scenes.source.load")
     p = Path(s)
     if p.is_dir():
         return read_views(p, views, layout)
@@ -232,27 +233,4 @@ def load(source: str | Path, views: tuple[int, int] = (5, 5), layout: str = "aut
         return lf, meta
     if not p.exists():
         raise LightFieldError(f"{p}: no such file or folder")
-    raise LightFieldError(f"{p}: not a light field (expected a folder of views, an .npz or dead-leaves[:seed])")
-
-
-def dead_leaves_source(spec: str, views: tuple[int, int] = (5, 5)) -> tuple[np.ndarray, dict[str, Any]]:
-    """``dead-leaves``, ``dead-leaves:SEED`` or ``dead-leaves:SEED:HxW`` (default seed 0, 128x128)."""
-    from scenes import dead_leaves
-
-    parts = spec.split(":")
-    try:
-        seed = int(parts[1]) if len(parts) > 1 and parts[1] else 0
-        if len(parts) > 2:
-            h, w = (int(t) for t in parts[2].lower().split("x"))
-        else:
-            h, w = 128, 128
-    except ValueError:
-        raise LightFieldError(f"bad scene spec {spec!r}: expected dead-leaves[:SEED[:HxW]]") from None
-    if len(parts) > 3 or parts[0] != "dead-leaves" or not 0 <= seed <= schema.MAX_SEED:
-        raise LightFieldError(f"bad scene spec {spec!r}: expected dead-leaves[:SEED[:HxW]] with 0 <= SEED < 2^32")
-    try:
-        schema.check_lf_shape((*views, h, w, 3), f"scene {spec!r}")
-    except SchemaError as e:
-        raise LightFieldError(str(e)) from None
-    lf = dead_leaves((h, w), views, seed)
-    return lf, {"source": "dead-leaves", "seed": seed, "shape": [h, w]}
+    raise LightFieldError(f"{p}: not a light field (expected a folder of views or an .npz)")

@@ -145,7 +145,7 @@ def _unb64(s: str) -> torch.Tensor:
 
 def validation_set(cam: CalibratedCamera, cfg: AdaptConfig) -> list[tuple]:
     """Fixed validation patches: windows of the held-out light field through fixed sensor windows."""
-    from lfio.lightfield import load
+    from scenes.source import load
 
     src = cfg.val if (cfg.val.startswith("dead-leaves") or Path(cfg.val).exists()) else "dead-leaves:7:128x128"
     lf, _ = load(src, cam.views)

@@ -31,7 +31,6 @@ import torch.nn.functional as F
 from safetensors.torch import load_file, save_file
 
 from lfio.atomic import atomic_path
-from lfio.lightfield import load
 from optics import cfa as cfa_mod, modulation
 from optics.camera import CameraFamily, corrupt
 from optics.layout import lf_to_channels, psi_to_channels
@@ -41,6 +40,7 @@ from recon.metrics import psnr
 from recon.models import model_card, save_model
 from recon.tiling import reconstruct_tiled
 from recon.unrolled import ModelConfig, UnrolledHQS, copy_grown
+from scenes.source import load
 
 
 @dataclass

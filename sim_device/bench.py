@@ -84,7 +84,7 @@ class SensorModel:
 class Bench:
     """The shared optical state (see the module docstring).
 
-    ``scene``: a light field ``[U, V, H, W, 3]`` array or a ``lfio.lightfield.load`` spec
+    ``scene``: a light field ``[U, V, H, W, 3]`` array or a :func:`scenes.source.load` spec
     (default ``dead-leaves:SEED:HxW``); ``shape`` (H, W) of the sensor; ``views`` (U, V);
     ``model``: ``interpolated`` or ``pinhole``; ``mask_pitch_um``: mask pixel size at the stage (µm);
     ``mask_zero_um``: stage position (µm, per axis) where the mask offset is 0; ``max_offset_px``:
@@ -125,7 +125,7 @@ class Bench:
         if scene is None:
             scene = f"dead-leaves:{seed}:{H}x{W}"
         if isinstance(scene, str):
-            from lfio.lightfield import load
+            from scenes.source import load
             lf, self.scene_meta = load(scene, views=self.views)
         else:
             lf, self.scene_meta = np.asarray(scene, np.float32), {"source": "array"}

@@ -14,8 +14,8 @@ FORBIDDEN = {
     "calibrate": {"recon", "sim_device", "lfcam"},
     "recon": {"calibrate", "capture", "sim_device", "lfcam"},
     "sim_device": {"recon", "calibrate"},
-    "lfio": {"recon", "calibrate", "capture", "sim_device", "lfcam"},
-    "scenes": APP - {"scenes"},
+    "lfio": {"recon", "calibrate", "capture", "sim_device", "lfcam", "scenes"},   # the file formats read files only
+    "scenes": APP - {"scenes", "lfio"},              # scenes render specs and read files through lfio
 }
 
 
@@ -48,6 +48,23 @@ def test_checker_sees_a_forbidden_import(tmp_path):
     p.write_text("import os\nfrom sim_device.bench import Bench\nfrom lfcam.errors import UserError\n"
                  "from lfcam.cli import main\n")
     assert imported_packages(p) == {"os", "sim_device", "lfcam"}
+
+
+def test_checker_sees_an_import_inside_a_function(tmp_path):
+    """A lazy import (inside a function) counts: lfio may not render a scene on the side."""
+    p = tmp_path / "x.py"
+    p.write_text("def f():\n    from scenes import dead_leaves\n    import scenes.source\n    return dead_leaves\n")
+    assert imported_packages(p) == {"scenes"}
+    assert imported_packages(p) & FORBIDDEN["lfio"] == {"scenes"}
+
+
+@pytest.mark.parametrize("package", sorted(FORBIDDEN))
+def test_no_layer_imports_by_name_at_run_time(package):
+    """importlib.import_module / __import__ would hide an import from the check above."""
+    bad = [f"{f.relative_to(ROOT)}" for f in sorted((ROOT / package).rglob("*.py"))
+           if any(isinstance(n, ast.Call) and getattr(n.func, "attr", getattr(n.func, "id", None))
+                  in {"import_module", "__import__"} for n in ast.walk(ast.parse(f.read_text())))]
+    assert not bad, bad
 
 
 def test_every_error_derives_from_the_root():

@@ -9,13 +9,14 @@ import numpy as np
 import pytest
 import torch
 
-from lfio.lightfield import load, save_npz
+from lfio.lightfield import save_npz
 from optics import noise
 from optics.layout import lf_to_channels, psi_to_channels
 from optics.learned import LearnedOptics
 from optics.sensing import SensingOperator
 from recon.models import save_model
 from recon.unrolled import ModelConfig, UnrolledHQS
+from scenes.source import load
 
 _spec = importlib.util.spec_from_file_location(
     "lfcam_optics_table", Path(__file__).resolve().parents[2] / "benchmarks" / "optics_table.py")

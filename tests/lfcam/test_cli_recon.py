@@ -213,8 +213,8 @@ def test_evaluate_reads_the_h5_interchange_file(session, tmp_path, capsys):
 
 
 def test_simulate_reports_each_step_to_its_progress_bar(tmp_path):
-    from lfio.lightfield import load
     from recon.simulate import SIMULATE_STEPS, simulate
+    from scenes.source import load
 
     lf, _ = load("dead-leaves:1:12x14", (3, 3))
     seen = []

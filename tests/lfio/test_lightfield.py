@@ -122,15 +122,15 @@ def test_failed_write_keeps_the_previous_file(tmp_path, monkeypatch):
     assert [p.name for p in tmp_path.iterdir()] == ["keep.npz"]
 
 
-def test_dead_leaves_source_and_npz_crop(tmp_path):
-    lf, meta = load("dead-leaves:4:20x24")
-    assert lf.shape == (5, 5, 20, 24, 3) and meta["seed"] == 4
+def test_npz_crop_and_scene_specs_are_not_files(tmp_path):
     big = np.random.default_rng(0).random((7, 7, 3, 3, 3)).astype(np.float32)
     save_npz(tmp_path / "big.npz", big)
     crop, _ = load(tmp_path / "big.npz", (5, 5))
     assert np.array_equal(crop, big[1:6, 1:6])
-    with pytest.raises(LightFieldError, match="bad scene spec"):
-        load("dead-leaves:x")
+    for spec in ("dead-leaves:4:20x24", "dead-leaves:x"):      # the file formats render no scene
+        with pytest.raises(LightFieldError, match=r"scene spec.*read by scenes\.source\.load") as e:
+            load(spec)
+        assert "\n" not in str(e.value)
 
 
 def test_written_files_get_ordinary_permissions(tmp_path):

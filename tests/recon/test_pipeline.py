@@ -45,10 +45,10 @@ def test_a_learned_optics_model_sees_psi_at_the_scale_it_was_trained_at(tmp_path
     """load_inputs brings every calibration to the U(0, 1) × Bayer scale; a network trained with
     learned optics saw ψ at its optics' own scale (recon.data.simulate_learned_batch), which its
     LearnedMethod restores: here a bright tile that passes ~2.7x the light of Bayer's."""
-    from lfio.lightfield import load
     from optics.learned import LearnedOptics
     from recon.data import simulate_learned_batch
     from recon.simulate import simulate
+    from scenes.source import load
 
     optics = LearnedOptics("interpolated", seed=2)
     with torch.no_grad():
