@@ -47,6 +47,8 @@ HQS_TV_ITERATIONS = (10, 20, 30)      # 30 is the tuned default (docs/baselines.
 HQS_TV_ITERATIONS_QUICK = (10,)
 SELF_ENSEMBLES = (1, 2, 8)
 CONSISTENCY_STEPS = 5                 # when a model's own setting is 0
+ADAPTIVE_THRESHOLDS = (0.01, 0.02)    # relative update that stops a model (docs/benchmarks.md)
+ADAPTIVE_MIN_ITERATIONS = 4           # iterations before the rule applies: the first updates are small
 
 
 @dataclass(frozen=True)
@@ -56,6 +58,8 @@ class Configuration:
     ``iterations``: the HQS-TV iteration count, or for a learned model the anytime iterate k
     (stop after k of its K iterations); None for a model's full K.
     ``self_ensemble`` / ``consistency_steps``: None for the classical methods.
+    ``threshold``: adaptive stopping (:class:`recon.adaptive.AdaptiveMethod`): the model stops once
+    its relative update ‖V_k − V_{k−1}‖ / ‖V_k‖ falls below it; None for all K iterations.
     ``optics``: ``fixed`` (the bench's shots) or ``learned``, a model trained with learned optics,
     measured on shots through its own CFA and mask distribution (:class:`SceneShots`).
     """
@@ -67,6 +71,7 @@ class Configuration:
     consistency_steps: int | None = None
     iterations: int | None = None
     n_shots: int = 1
+    threshold: float | None = None
     optics: str = "fixed"
 
     @property
@@ -77,6 +82,11 @@ class Configuration:
     def anytime(self) -> bool:
         """An intermediate iterate V_k of an unrolled model (k < K)."""
         return self.learned and self.iterations is not None
+
+    @property
+    def adaptive(self) -> bool:
+        """A learned model stopped by its own update (``threshold``), not after a fixed k."""
+        return self.learned and self.threshold is not None
 
     @property
     def learned_optics(self) -> bool:
@@ -141,9 +151,11 @@ def configurations(n_shots: int, quick: bool = False) -> list[Configuration]:
 
     min-norm; hqs-tv at :data:`HQS_TV_ITERATIONS`; ss-hqs with each shipped model that serves N;
     cf-hqs with each shipped model that serves N at self-ensemble 1, 2 and 8, each without and
-    with consistency steps; and each cf-hqs model's anytime iterates k = 1..K−1 (self-ensemble 1,
-    no consistency steps). ``quick``: hqs-tv at 10 iterations only, each cf-hqs model at its own
-    setting and at self-ensemble 1 without consistency steps, no anytime points.
+    with consistency steps; each cf-hqs model's anytime iterates k = 1..K−1 (self-ensemble 1,
+    no consistency steps); and each cf-hqs model of K > :data:`ADAPTIVE_MIN_ITERATIONS` stopped
+    adaptively at each of :data:`ADAPTIVE_THRESHOLDS` (self-ensemble 1, its own consistency steps).
+    ``quick``: hqs-tv at 10 iterations only, each cf-hqs model at its own setting and at
+    self-ensemble 1 without consistency steps, no anytime or adaptive points.
     A model trained with learned optics (:func:`has_learned_optics`) is another camera, not a
     setting of this one: it is measured at its own setting and at self-ensemble 1 without
     consistency steps only, marked ``optics = "learned"``.
@@ -175,6 +187,10 @@ def configurations(n_shots: int, quick: bool = False) -> list[Configuration]:
         if not quick:
             for k in range(1, int(cfg["iterations"])):
                 out.append(Configuration(f"{model} k={k}", "cf-hqs", model, 1, 0, iterations=k, n_shots=N))
+            if int(cfg["iterations"]) > ADAPTIVE_MIN_ITERATIONS:
+                for t in ADAPTIVE_THRESHOLDS:
+                    out.append(Configuration(f"{_learned_label(model, 1, own_cons)} adaptive<{t:g}", "cf-hqs",
+                                             model, 1, own_cons, n_shots=N, threshold=t))
     return out
 
 
@@ -193,6 +209,9 @@ def make_configured_method(cfg: Configuration):
     if cfg.consistency_steps is not None:
         m.model.config.consistency_steps = cfg.consistency_steps
     m.model.stop_after = cfg.iterations
+    if cfg.threshold is not None:
+        from recon.adaptive import AdaptiveMethod
+        return AdaptiveMethod(m, cfg.threshold, ADAPTIVE_MIN_ITERATIONS)
     return m
 
 
@@ -348,7 +367,7 @@ def load_scene(spec: str, size: tuple[int, int] | None = None) -> tuple[str, np.
     Raises :class:`lfio.lightfield.LightFieldError` for a scene that cannot be read or is smaller
     than ``size``.
     """
-    from lfio.lightfield import LightFieldError, load
+    from scenes.source import LightFieldError, load
 
     if spec == SAMPLE_SPEC:
         from scenes.sample import SAMPLE_PATH
@@ -376,9 +395,10 @@ def load_scene(spec: str, size: tuple[int, int] | None = None) -> tuple[str, np.
 # --- the front, the table, the chart ----------------------------------------------------------
 
 def front_eligible(r: Result) -> bool:
-    """Anytime iterates are on the front only when the model was trained to make them outputs; a
-    model with learned optics never is (another camera's shots: not a choice for this one's)."""
-    if r.config.learned_optics:
+    """Anytime iterates are on the front only when the model was trained to make them outputs;
+    adaptive stopping never is (``lfcam reconstruct`` does not offer it: it saves too little), nor
+    a model with learned optics (another camera's shots: not a choice for this one's)."""
+    if r.config.adaptive or r.config.learned_optics:
         return False
     return not r.config.anytime or anytime_valid(r.config.model)
 
@@ -440,7 +460,7 @@ def ladder(g: Sequence[Result]) -> list[tuple[str, Result]]:
     out = []
     for rung, model in ladder_models(g[0].config.n_shots).items():
         setting = shipped_setting(model)
-        row = next((r for r in g if r.config.model == model and r.config.iterations is None
+        row = next((r for r in g if r.config.model == model and r.config.iterations is None and not r.config.adaptive
                     and (r.config.self_ensemble, r.config.consistency_steps) == setting), None)
         if setting is not None and row is not None:
             out.append((rung, row))
@@ -457,8 +477,26 @@ def anytime_curves(g: Sequence[Result]) -> dict[str, list[Result]]:
             out.setdefault(r.config.model, []).append(r)
     for model, chain in out.items():
         chain.sort(key=lambda r: r.config.iterations)
-        full = next((r for r in g if r.config.model == model and r.config.iterations is None
+        full = next((r for r in g if r.config.model == model and r.config.iterations is None and not r.config.adaptive
                      and r.config.self_ensemble == 1 and not r.config.consistency_steps), None)
+        if full is not None:
+            chain.append(full)
+    return out
+
+
+def adaptive_points(g: Sequence[Result]) -> dict[str, list[Result]]:
+    """Per model with adaptive results in ``g`` (one scene and N): the adaptive results from the loosest threshold (fewest iterations) to the tightest, then its
+    output with all K iterations at the same settings (self-ensemble 1, the same consistency
+    steps) where ``g`` has it."""
+    out: dict[str, list[Result]] = {}
+    for r in g:
+        if r.config.adaptive:
+            out.setdefault(r.config.model, []).append(r)
+    for model, chain in out.items():
+        chain.sort(key=lambda r: -r.config.threshold)
+        cons = chain[0].config.consistency_steps
+        full = next((r for r in g if r.config.model == model and r.config.iterations is None and not r.config.adaptive
+                     and r.config.self_ensemble == 1 and r.config.consistency_steps == cons), None)
         if full is not None:
             chain.append(full)
     return out
@@ -479,7 +517,7 @@ def machine() -> str:
 
 CSV_COLUMNS = ("scene", "n_shots", "label", "method", "model", "self_ensemble", "consistency_steps",
                "iterations", "anytime", "on_front", "psnr", "epi_ssim", "seconds", "seconds_per_lf",
-               "height", "width", "threads", "clock", "optics")
+               "height", "width", "threads", "clock", "threshold", "optics")
 
 
 def _front_set(results: Sequence[Result]) -> set[int]:
@@ -499,7 +537,7 @@ def rows(results: Sequence[Result]) -> list[dict]:
                     "on_front": int(id(r) in front), "psnr": round(r.psnr, 3), "epi_ssim": round(r.epi_ssim, 4),
                     "seconds": round(r.seconds, 4), "seconds_per_lf": round(r.seconds_per_lf, 3),
                     "height": r.shape[2], "width": r.shape[3], "threads": r.threads, "clock": r.clock,
-                    "optics": c.optics})
+                    "threshold": "" if c.threshold is None else c.threshold, "optics": c.optics})
     return out
 
 
@@ -585,12 +623,16 @@ def plot_speed_accuracy(results: Sequence[Result], path: str | Path, title: str 
       ``anytime_loss``) are filled and may be on the front; the others are hollow, labelled once
       (k = 1…K−1) and kept off it.
 
+    * the adaptive points (:func:`adaptive_points`): a model stopped by its own update, a cross
+      per threshold, dotted from its all-K output at the same settings; off the front.
+
     * the points of models trained with learned optics (``Configuration.learned_optics``, measured
       through their own optics): a purple star each, labelled "· learned optics"; off the front.
 
     Returns what each panel drew, by (scene, N): ``ladder`` [(rung, result)], ``curves``
-    {model: [results]}, ``front`` [results], ``lines`` {``ladder`` / ``anytime:MODEL``: (xs, ys)
-    as plotted}, ``learned_optics`` [results]."""
+    {model: [results]}, ``adaptive`` {model: [results]}, ``front`` [results], ``lines``
+    {``ladder`` / ``anytime:MODEL`` / ``adaptive:MODEL``: (xs, ys) as plotted},
+    ``learned_optics`` [results]."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -633,6 +675,9 @@ def plot_speed_accuracy(results: Sequence[Result], path: str | Path, title: str 
         handles.append(Line2D([], [], ls="", marker=LEARNED_OPTICS_MARKER, ms=11, color=LEARNED_OPTICS_COLOUR,
                               label=f"{LEARNED_OPTICS_LABEL}: a model's shots through its own CFA and mask "
                                     "distribution (another camera: off the front)"))
+    if any(r.config.adaptive for r in results):
+        handles.append(Line2D([], [], color="black", lw=0.8, ls=":", marker="X", ms=6, mec="black", mew=0.4,
+                              label="adaptive stop: the model stops once its update falls below <t (off the front)"))
     fig.legend(handles=handles, loc="lower center", ncol=math.ceil(len(handles) / 2), fontsize=8, frameon=False)
     r0 = results[0] if results else None
     clock = "CPU time" if r0 is not None and r0.clock == "cpu" else "wall-clock time"
@@ -691,6 +736,18 @@ def _panel(ax, g: Sequence[Result], N: int) -> dict:
         if hollow:
             ax.plot([r.seconds_per_lf for r in hollow], [y(r) for r in hollow], ls="", marker=mk, ms=3.5,
                     mfc="none", color=c, alpha=0.6, zorder=2)
+    adaptive = adaptive_points(g)
+    for model, chain in adaptive.items():
+        c = METHOD_COLOURS.get(chain[-1].config.method, "black")
+        xs, ys = [r.seconds_per_lf for r in chain], [y(r) for r in chain]
+        ax.plot(xs, ys, ls=":", lw=0.8, color=c, alpha=0.7, zorder=2)
+        stops = [r for r in chain if r.config.adaptive]
+        ax.scatter([r.seconds_per_lf for r in stops], [y(r) for r in stops], marker="X", s=42, color=c,
+                   edgecolor="black", linewidth=0.4, zorder=3.5)
+        for r in stops:
+            ax.annotate(f"<{r.config.threshold:g}", (r.seconds_per_lf, y(r)), xytext=(0, -8), textcoords="offset points",
+                        ha="center", va="top", fontsize=5, color=c, alpha=0.8)
+        lines[f"adaptive:{model}"] = (xs, ys)
     rungs = ladder(g)
     if rungs:
         xs, ys = [r.seconds_per_lf for _, r in rungs], [y(r) for _, r in rungs]
@@ -715,7 +772,7 @@ def _panel(ax, g: Sequence[Result], N: int) -> dict:
     ax.set_xlabel("seconds per light field (376×541 px × 5×5 views), log scale")
     ax.set_ylabel("PSNR (dB)")
     ax.grid(True, which="both", alpha=0.25)
-    return {"ladder": rungs, "curves": curves, "front": front, "lines": lines,
+    return {"ladder": rungs, "curves": curves, "adaptive": adaptive, "front": front, "lines": lines,
             "learned_optics": [r for r in shown if r.config.learned_optics]}
 
 
@@ -784,8 +841,9 @@ def results_from_rows(rows_: Iterable[dict]) -> list[Result]:
     for d in rows_:
         def opt(k):
             return int(d[k]) if str(d.get(k, "")) not in ("", "None") else None
+        threshold = float(d["threshold"]) if str(d.get("threshold", "")) not in ("", "None") else None
         cfg = Configuration(d["label"], d["method"], d.get("model") or None, opt("self_ensemble"),
-                            opt("consistency_steps"), opt("iterations"), int(d["n_shots"]),
+                            opt("consistency_steps"), opt("iterations"), int(d["n_shots"]), threshold,
                             optics=d.get("optics") or "fixed")
         out.append(Result(cfg, float(d["psnr"]), float(d["epi_ssim"]), float(d["seconds"]),
                           float(d["seconds_per_lf"]), d["scene"], (5, 5, int(d["height"]), int(d["width"])),

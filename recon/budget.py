@@ -95,8 +95,8 @@ def read_front(path: str | Path) -> list[dict]:
 def points(rows: Sequence[dict], n_shots: int, scene: str | None = None) -> list[Point]:
     """The points of ``rows`` for N = ``n_shots`` on one scene: ``scene`` (a case-insensitive
     part of its name), else the validation scene where present, else the first scene listed.
-    The rows of models with learned optics (``optics`` learned) are left out: they were measured on
-    another camera's shots."""
+    Adaptive rows (a ``threshold``) are left out: reconstruct does not offer adaptive stopping; so
+    are the rows of models with learned optics (``optics`` learned), measured on another camera's shots."""
     try:
         mine = [r for r in rows if int(r["n_shots"]) == n_shots]
         scenes = list(dict.fromkeys(str(r["scene"]) for r in mine))
@@ -105,7 +105,8 @@ def points(rows: Sequence[dict], n_shots: int, scene: str | None = None) -> list
         return [Point(r["label"], r["method"], r["model"] or None, _opt_int(r["self_ensemble"]),
                       _opt_int(r["consistency_steps"]), _opt_int(r["iterations"]), bool(int(r["anytime"])),
                       float(r["psnr"]), float(r["seconds_per_lf"]), str(r["scene"]))
-                for r in mine if r["scene"] == pick and r.get("optics", "fixed") != "learned"]
+                for r in mine if r["scene"] == pick and not r.get("threshold")   # adaptive: not offered
+                and r.get("optics", "fixed") != "learned"]                       # another camera's shots
     except (KeyError, ValueError) as e:
         raise BudgetError(f"not an lfcam bench table: {e}") from None
 

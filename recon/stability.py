@@ -96,7 +96,7 @@ def stability_configurations(n_shots: int, quick: bool = False) -> list[bench.Co
     for c in bench.configurations(n_shots, quick=quick):
         if c.method == "min-norm" or c.method == "hqs-tv" and c.iterations == tv_it:
             out.append(c)
-        elif c.learned and not c.anytime:
+        elif c.learned and not c.anytime and not c.adaptive:
             own = bench._model_json(c.model)["config"]
             if (c.self_ensemble, c.consistency_steps) == (int(own.get("self_ensemble", 1)),
                                                           int(own.get("consistency_steps", 0))):

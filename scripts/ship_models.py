@@ -3,6 +3,7 @@
     .venv/bin/python scripts/ship_models.py [--val ../shared/data/lightfields/val/Begonia]
     .venv/bin/python scripts/ship_models.py --only draft-n3 --front      # a rung, with its front rows
     .venv/bin/python scripts/ship_models.py --redraw                     # the docs chart, from its table
+    .venv/bin/python scripts/ship_models.py --adaptive                   # the adaptive rows of the front
     .venv/bin/python scripts/ship_models.py --only learned-n3-g033       # a learned-optics model and its optics
 
 For each (shipped name, run folder, N, weights file): copies runs/RUN/FILE.{safetensors,json}
@@ -192,6 +193,15 @@ def data_text(card: dict, run: Path) -> str:
     return ", no dead leaves"
 
 
+def lightfields_text(card: dict) -> str:
+    """The real light fields a model was trained on, as its card records them (``train_lightfields``:
+    cards written before that key existed name only the folder)."""
+    names = card.get("train_lightfields")
+    if not names:
+        return "the real light fields of that folder"
+    return f"{len(names)} real light fields: {', '.join(names)}"
+
+
 def views_text(card: dict) -> str:
     """The card's words for the views a run's patches come from (`data.angular_windows`) and how
     they are refocused (`data.shear_max`) or rescaled (`data.zoom_range`)."""
@@ -290,14 +300,18 @@ FRONT_SCENES = ("dead-leaves:1",)          # besides the validation light field,
 FRONT_SIZE = (48, 64)
 
 
-def front_results(name: str, n_shots: int, val: str, threads: int = 1, clock: str = "cpu"):
+def front_results(name: str | None, n_shots: int, val: str, threads: int = 1, clock: str = "cpu",
+                  keep=None):
     """``lfcam bench``'s results for the configurations of shipped model ``name`` at N = ``n_shots``
     (:func:`recon.bench.configurations`: self-ensemble 1, 2, 8 with and without consistency steps,
-    its anytime iterates), measured as the shipped front was (docs/benchmarks.md: the central
-    48×64 px of ``val`` and of dead leaves seed 1, noiseless independent ψ seed 0, one warm-up,
-    ``threads`` torch threads, ``clock`` time; a model trained with learned optics on the shots
-    through its own optics, :class:`recon.bench.SceneShots`)."""
+    its anytime iterates and adaptive points), measured as the shipped front was (docs/benchmarks.md:
+    the central 48×64 px of ``val`` and of dead leaves seed 1, noiseless independent ψ seed 0, one
+    warm-up, ``threads`` torch threads, ``clock`` time; a model trained with learned optics on the
+    shots through its own optics, :class:`recon.bench.SceneShots`). ``keep``: instead of ``name``, a
+    predicate on the configurations to measure."""
     from recon import bench
+
+    keep = keep or (lambda cfg: cfg.model == name)
 
     results = []
     for spec in (val, *FRONT_SCENES):
@@ -305,7 +319,7 @@ def front_results(name: str, n_shots: int, val: str, threads: int = 1, clock: st
         shots_for = bench.SceneShots(lf, n_shots, seed=0)       # a learned-optics model: through its own optics
         bench.warm_up(*shots_for.base, threads)
         for cfg in bench.configurations(n_shots):
-            if cfg.model == name:
+            if keep(cfg):
                 results.append(bench.measure(cfg, *shots_for(cfg), lf, threads, scene=scene, clock=clock))
     return results
 
@@ -339,11 +353,12 @@ def merge_front(text: str, new, note: str) -> str:
     return "\n".join(comments) + "\n" + out.getvalue()
 
 
-def ship_front(name: str, n_shots: int, val: str) -> list:
-    """Measure ``name``'s front rows (:func:`front_results`) and merge them into :data:`FRONT_FILES`."""
+def ship_front(name: str, n_shots: int, val: str, keep=None) -> list:
+    """Measure ``name``'s front rows (:func:`front_results`; ``keep``: the configurations a predicate
+    picks, ``name`` then only names them in the table's note) and merge them into :data:`FRONT_FILES`."""
     from recon.bench import machine
 
-    results = front_results(name, n_shots, val)
+    results = front_results(name, n_shots, val, keep=keep)
     date = datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
     note = f"# {name} rows (N = {n_shots}) added {date}, {machine()}, threads=1, clock=cpu, load {os.getloadavg()[0]:.1f}"
     text = merge_front(FRONT_FILES[0].read_text(), results, note)
@@ -558,7 +573,7 @@ def ship_learned(name: str, run: str, n_shots: int, gain: float, file: str, val:
 | parameters | {params:,} in the network, {optics_params:,} in the optics (a {optics_json['period']}×{optics_json['period']} CFA tile and 𝒟's MLP) |
 | inference cost | {model.gflop_per_lightfield():.0f} GFLOP per 376×541 light field (convolutions) |
 | trained for | N = {card.get('n_shots')} shot(s), **learned optics**: a CFA tile and a mask distribution 𝒟 trained with the network, seen through `{optics_json['ccm']}` ψ; noise {noise_text} |
-| data | {', '.join(card.get('train', []))} (5 real light fields, {views_text(card)}){data_text(card, src)} |
+| data | {', '.join(card.get('train', []))} ({lightfields_text(card)}, {views_text(card)}){data_text(card, src)} |
 | steps | {card.get('steps')}{f" (batch {data['batch']}, {data['patch']}×{data['patch']} patches)" if data else ''}{'; ' + history if history else '; from scratch'} |
 | wall time | {card.get('hours', 0):.2f} h of training |
 | hardware | one CPU thread ({platform.processor() or platform.machine()}), sharing a 2-core machine |
@@ -595,6 +610,9 @@ def main():
     ap.add_argument("--front", action="store_true",
                     help="also measure each model's rows of the shipped speed-accuracy front (lfcam bench's settings) "
                          f"and merge them into {' and '.join(map(str, FRONT_FILES))}")
+    ap.add_argument("--adaptive", action="store_true",
+                    help="only measure the adaptive rows (recon.bench.ADAPTIVE_THRESHOLDS) of every shipped model "
+                         f"for N = 1, 2, 3, merge them into {' and '.join(map(str, FRONT_FILES))} and redraw {CHART}")
     ap.add_argument("--redraw", action="store_true",
                     help=f"only draw {CHART} again from {FRONT_FILES[1]} (--front does it after merging)")
     a = ap.parse_args()
@@ -602,6 +620,11 @@ def main():
     if a.redraw:
         redraw_chart()
         print(f"wrote {CHART}")
+        return
+    if a.adaptive:
+        for n in (1, 2, 3):
+            for r in ship_front(f"adaptive-n{n}", n, a.val, keep=lambda cfg: cfg.adaptive):
+                print(f"front: {r.scene}, N = {n}, {r.config.label}: {r.psnr:.3f} dB, {r.seconds_per_lf:.3f} s per light field")
         return
     WEIGHTS_DIR.mkdir(exist_ok=True)
     Path("docs/models").mkdir(parents=True, exist_ok=True)
@@ -677,7 +700,7 @@ def main():
 | parameters | {params:,} |
 | inference cost | {gflop:.0f} GFLOP per 376×541 light field (convolutions) |
 | trained for | N = {card.get('n_shots')} shot(s), `{card.get('ccm')}` ψ, CFA {card.get('cfa')}, noise {card.get('noise')} |
-| data | {', '.join(card.get('train', []))} (5 real light fields, {views_text(card)}){data_text(card, src)} |
+| data | {', '.join(card.get('train', []))} ({lightfields_text(card)}, {views_text(card)}){data_text(card, src)} |
 | steps | {card.get('steps')} (batch {data['batch']}, {data['patch']}×{data['patch']} patches){'; ' + lineage(run) if lineage(run) else '; from scratch'} |
 | wall time | {card.get('hours'):.2f} h of training |
 | hardware | one CPU thread ({platform.processor() or platform.machine()}), sharing a 2-core machine{bf16_note} |

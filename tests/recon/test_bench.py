@@ -28,14 +28,23 @@ def test_configurations_cover_every_user_choice():
         assert [c.method for c in cfgs].count("min-norm") == 1
         assert sorted(c.iterations for c in cfgs if c.method == "hqs-tv") == sorted(bench.HQS_TV_ITERATIONS)
         for model in bench.models_for("cf-hqs", N):
-            full = {(c.self_ensemble, bool(c.consistency_steps)) for c in cfgs if c.model == model and not c.anytime}
+            full = {(c.self_ensemble, bool(c.consistency_steps)) for c in cfgs
+                    if c.model == model and not c.anytime and not c.adaptive}
             assert full == {(se, cons) for se in bench.SELF_ENSEMBLES for cons in (False, True)}
             K = bench._model_json(model)["config"]["iterations"]
             ks = sorted(c.iterations for c in cfgs if c.model == model and c.anytime)
             assert ks == list(range(1, K))
+            own = bench._model_json(model)["config"]
+            stops = [c for c in cfgs if c.model == model and c.adaptive]
+            if K > bench.ADAPTIVE_MIN_ITERATIONS:     # one point per threshold, one pass at the model's own steps
+                assert [c.threshold for c in stops] == list(bench.ADAPTIVE_THRESHOLDS)
+                assert {(c.self_ensemble, c.consistency_steps, c.iterations) for c in stops} == {
+                    (1, int(own.get("consistency_steps", 0)), None)}
+            else:                                      # a draft's few iterations leave nothing to stop early
+                assert stops == []
         quick = bench.configurations(N, quick=True)
         assert {c.label for c in quick} <= set(labels) and len(quick) < len(cfgs)
-        assert not any(c.anytime for c in quick)
+        assert not any(c.anytime or c.adaptive for c in quick)
 
 
 def test_models_serve_the_n_their_card_names():
@@ -173,6 +182,35 @@ def test_pareto_front_is_exactly_the_non_dominated_set(seed):
     assert [r.psnr for r in front] == sorted(r.psnr for r in front)
 
 
+def test_adaptive_stopping_runs_until_the_update_settles_between_the_minimum_and_all_k(scene):
+    lf, shots, psi = scene
+    model = "cf-hqs-n3-noiseless"                          # K = 12, serves N = 2
+    m = bench.make_configured_method(Configuration("a", "cf-hqs", model, 1, 0, None, 2, threshold=0.02))
+    assert (m.threshold, m.min_iterations) == (0.02, bench.ADAPTIVE_MIN_ITERATIONS)
+
+    def rec(**kw):
+        return bench.reconstruct(bench.make_configured_method(Configuration("x", "cf-hqs", model, 1, 0, n_shots=2, **kw)),
+                                 shots, psi)
+    # a threshold nothing reaches: all K iterations; one every update is under: the minimum, V_4
+    np.testing.assert_allclose(rec(threshold=0.0), rec(), atol=1e-6)
+    np.testing.assert_allclose(rec(threshold=1e9), rec(iterations=bench.ADAPTIVE_MIN_ITERATIONS), atol=1e-6)
+    assert np.abs(rec(threshold=1e9) - rec()).max() > 1e-3
+
+
+def test_adaptive_points_stay_off_the_front_and_out_of_the_budget_table(tmp_path):
+    from recon import budget
+
+    full = _res("m ×1", "cf-hqs", 30.0, 10.0, model="m")
+    stop = Result(Configuration("m ×1 adaptive<0.02", "cf-hqs", "m", 1, 0, None, 1, 0.02), 31.0, 0.5, 5.0, 5.0,
+                  "s", (5, 5, 8, 8))
+    assert [r.config.label for r in bench.pareto_front([full, stop])] == ["m ×1"]    # though it beats it in both
+    bench.write_csv([full, stop], tmp_path / "b.csv", threads=1)
+    rows = bench.read_csv(tmp_path / "b.csv")
+    assert [r["threshold"] for r in rows] == ["", "0.02"] and [int(r["on_front"]) for r in rows] == [1, 0]
+    assert [r.config for r in bench.results_from_rows(rows)] == [full.config, stop.config]
+    assert [p.label for p in budget.points(rows, 1)] == ["m ×1"]
+
+
 def test_anytime_points_join_the_front_only_when_trained_as_outputs(monkeypatch):
     res = [_res("full", "cf-hqs", 30.0, 10.0, model="m"), _res("k=3", "cf-hqs", 28.0, 3.0, iterations=3, model="m")]
     monkeypatch.setattr(bench, "anytime_valid", lambda model: False)
@@ -237,7 +275,7 @@ def test_the_ladder_is_each_rung_models_row_at_its_shipped_settings():
         assert {rung for rung, _ in rungs} >= {"standard", "best"} and ("draft" in dict(rungs)) == (N != 2)
         for rung, r in rungs:
             cfg = json.loads((WEIGHTS_DIR / f"{names[rung]}.json").read_text())["config"]
-            same = [x for x in g if x.config.model == names[rung] and x.config.iterations is None
+            same = [x for x in g if x.config.model == names[rung] and x.config.iterations is None and not x.config.adaptive
                     and x.config.self_ensemble == cfg["self_ensemble"]
                     and x.config.consistency_steps == cfg["consistency_steps"]]
             assert same == [r]
@@ -271,7 +309,15 @@ def test_the_chart_draws_the_ladder_and_the_anytime_curves_from_the_bench_rows(t
     assert ys == pytest.approx([rows[want[k]].psnr for k in bench.LADDER])
     # one anytime curve per model with iterates in the table, through every k, into its x1 row
     models = {r.config.model for r in g if r.config.anytime}
-    assert set(drawn["lines"]) == {"ladder", *(f"anytime:{m}" for m in models)}
+    stopped = {r.config.model for r in g if r.config.adaptive}
+    assert set(drawn["lines"]) == {"ladder", *(f"anytime:{m}" for m in models), *(f"adaptive:{m}" for m in stopped)}
+    # the adaptive points of each model, loosest threshold first, dotted into its one-pass row at the same steps
+    for m in stopped:
+        xs, ys = drawn["lines"][f"adaptive:{m}"]
+        stops = sorted((r for r in g if r.config.model == m and r.config.adaptive), key=lambda r: -r.config.threshold)
+        one = next(r for r in g if r.config.model == m and r.config.label == stops[0].config.label.split(" adaptive")[0])
+        assert xs == [r.seconds_per_lf for r in stops] + [one.seconds_per_lf]
+        assert not any(id(r) in {id(f) for f in drawn["front"]} for r in stops)
     for m in models:
         xs, ys = drawn["lines"][f"anytime:{m}"]
         chain = sorted((r for r in g if r.config.model == m and r.config.anytime), key=lambda r: r.config.iterations)

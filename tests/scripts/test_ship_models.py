@@ -266,3 +266,10 @@ def test_every_learned_optics_entry_names_a_gain_and_a_run_with_a_config():
     for name, run, n, gain, file in LEARNED:
         assert name not in names and n >= 1 and 0 < gain <= 4 and file in ("best", "model")
         assert (ROOT / "configs" / f"{run}.toml").is_file() or (ROOT / "runs" / run / "config.json").is_file()
+
+
+def test_a_card_names_the_light_fields_its_run_recorded_and_only_the_folder_otherwise():
+    from ship_models import lightfields_text
+
+    assert lightfields_text({"train_lightfields": ["bikes_4", "translucent"]}) == "2 real light fields: bikes_4, translucent"
+    assert lightfields_text({"train": ["../data"]}) == "the real light fields of that folder"
