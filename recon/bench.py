@@ -673,8 +673,7 @@ def plot_speed_accuracy(results: Sequence[Result], path: str | Path, title: str 
                                   label="iterate trained as an output (anytime loss): on the front when not beaten"))
     if any(r.config.learned_optics for r in results):
         handles.append(Line2D([], [], ls="", marker=LEARNED_OPTICS_MARKER, ms=11, color=LEARNED_OPTICS_COLOUR,
-                              label=f"{LEARNED_OPTICS_LABEL}: a model's shots through its own CFA and mask "
-                                    "distribution (another camera: off the front)"))
+                              label=f"{LEARNED_OPTICS_LABEL}: through the model's own CFA and mask (off the front)"))
     if any(r.config.adaptive for r in results):
         handles.append(Line2D([], [], color="black", lw=0.8, ls=":", marker="X", ms=6, mec="black", mew=0.4,
                               label="adaptive stop: the model stops once its update falls below <t (off the front)"))
