@@ -142,6 +142,15 @@ RECIPES = {
 }
 
 
+def parent_text(parent: str) -> str:
+    """How a card names what a run started from (its lineage's ``parent``): a shipped model file by
+    its shipped name, another model file by its file name, a run by its recipe (:data:`RECIPES`)."""
+    p = Path(parent)
+    if p.suffix == ".safetensors":
+        return f"the shipped {p.stem}" if p.parent.resolve() == WEIGHTS_DIR.resolve() else p.name
+    return RECIPES.get(parent, parent)
+
+
 def lineage(run: str, runs: Path = Path("runs")) -> str | None:
     """The card's history of a run that did not begin from scratch, from the runs' lineage.json
     (recon.train.record_lineage): ``"cf-hqs-n1 to step 1600 (0.58 h), then <recipe> to step <fork>,
@@ -149,7 +158,7 @@ def lineage(run: str, runs: Path = Path("runs")) -> str | None:
     legs, counted_from, hours_before, node = [], None, 0.0, run
     while (link := read_lineage(runs / node)) is not None:
         hours = f" ({link['hours']:.2f} h)" if link["restart"] else ""
-        legs.append(f"{RECIPES.get(link['parent'], link['parent'])} to step {link['step']}{hours}")
+        legs.append(f"{parent_text(link['parent'])} to step {link['step']}{hours}")
         if link["restart"]:
             counted_from = counted_from or node
             hours_before += link["hours"]
@@ -247,11 +256,15 @@ WARNINGS["cf-hqs-n1-noiseless"] = _NOISELESS_ONLY.format(
 
 
 def recipe(run: str, card: dict, runs: Path = Path("runs")) -> dict:
-    """The card's ``recipe``: the config, the run it descends from (None: from scratch), the steps
-    and the teacher it was distilled from (None: not distilled)."""
+    """The card's ``recipe``: the config, the run it descends from (a model file: its shipped name,
+    or its file name; None: from scratch), the steps and the teacher it was distilled from (None:
+    not distilled)."""
     link = read_lineage(runs / run)
     teacher = card.get("teacher") or {}
-    return {"config": f"configs/{run}.toml", "parent": link["parent"] if link else None,
+    parent = link["parent"] if link else None
+    if parent is not None and Path(parent).suffix == ".safetensors":     # a model file: by its name
+        parent = Path(parent).stem if Path(parent).parent.resolve() == WEIGHTS_DIR.resolve() else Path(parent).name
+    return {"config": f"configs/{run}.toml", "parent": parent,
             "steps": card.get("steps"), "teacher": teacher.get("model"),
             "distill": teacher.get("distill")}
 

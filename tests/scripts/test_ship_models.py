@@ -273,3 +273,16 @@ def test_a_card_names_the_light_fields_its_run_recorded_and_only_the_folder_othe
 
     assert lightfields_text({"train_lightfields": ["bikes_4", "translucent"]}) == "2 real light fields: bikes_4, translucent"
     assert lightfields_text({"train": ["../data"]}) == "the real light fields of that folder"
+
+
+def test_a_run_warm_started_from_a_model_file_names_it_by_its_shipped_name(tmp_path):
+    from recon.models import WEIGHTS_DIR
+    from ship_models import lineage, recipe
+
+    _run(tmp_path, "warm", str(WEIGHTS_DIR / "cf-hqs-n3-noiseless.safetensors"), 1250, 1.29, restart=True)
+    text = lineage("warm", tmp_path)
+    assert text.startswith("the shipped cf-hqs-n3-noiseless to step 1250 (1.29 h), then warm;") and "/" not in text
+    assert recipe("warm", {"steps": 250}, tmp_path)["parent"] == "cf-hqs-n3-noiseless"
+    _run(tmp_path, "other", str(tmp_path / "elsewhere" / "init.safetensors"), 40, 0.1, restart=True)
+    assert lineage("other", tmp_path).startswith("init.safetensors to step 40 (0.10 h), then other;")
+    assert recipe("other", {}, tmp_path)["parent"] == "init.safetensors"
