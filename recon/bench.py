@@ -485,9 +485,9 @@ def anytime_curves(g: Sequence[Result]) -> dict[str, list[Result]]:
 
 
 def adaptive_points(g: Sequence[Result]) -> dict[str, list[Result]]:
-    """Per model with adaptive results in ``g`` (one scene and N): the adaptive results from the loosest threshold (fewest iterations) to the tightest, then its
-    output with all K iterations at the same settings (self-ensemble 1, the same consistency
-    steps) where ``g`` has it."""
+    """Per model with adaptive results in ``g`` (one scene and N): the adaptive results from the
+    loosest threshold (fewest iterations) to the tightest, then its output with all K iterations
+    at the same settings (self-ensemble 1, the same consistency steps) where ``g`` has it."""
     out: dict[str, list[Result]] = {}
     for r in g:
         if r.config.adaptive:
