@@ -94,6 +94,10 @@ FINDINGS = {
     "draft-n3": "draft rung for N = 3 (K = 2, F = 24, 3 layers, 31 GFLOP), from scratch, anytime loss, distilled half "
                 "from cf-hqs-n3: 21.02 dB at step 500 (then 20.61 / 20.06 / 20.23 at 750 / 1000 / 1250), "
                 "0.93 s CPU per 376×541 light field at one thread",
+    "standard-n3": "anytime fine-tune of cf-hqs-n3 (lr 1e-4, weights 1,1,1,2,2,3,4,16 on V_1..V_8): V_8 29.11 dB, "
+                   "−0.13; on the 48×64 Begonia crop V_4 28.08 dB (+3.3 over cf-hqs-n3's) and V_7 32.90 (+0.19) but "
+                   "V_1..V_3 still 5–8 dB, robustness −0.2…−0.3 dB on independent and pinhole ψ, +0.1 on "
+                   "interpolated: not shipped",
     "draft-n1": "draft rung for N = 1 (K = 2, F = 24, 3 layers), from scratch, anytime loss, distilled half from "
                 "cf-hqs-n1: 21.69 dB at step 2500, 1.12 s CPU per 376×541 light field at one thread",
 }
