@@ -5,9 +5,11 @@
 
 One proximal operator of the shipped CF-HQS model (``cf-hqs-n1``: conv2d prior, 4 convolutions
 3×3, F = 48, the 5×5 views × 3 colours stacked as 75 channels), ``L + δ·Res(L)`` from an NCHW
-``L`` to an NCHW result as the data steps need it, on a random light field of ``--size``, under:
+``L`` to an NCHW result as an NCHW data step needs it, on a random light field of ``--size``, under:
 torch eager (NCHW) with glibc's default allocator; eager with :func:`recon.engine.tune_allocator`;
-channels-last (weights and feature maps NHWC, L converted on the way in and out); ``torch.compile`` (inductor,
+channels-last (weights and feature maps NHWC, L converted on the way in and out); channels-last
+through the iteration (L already NHWC and the result left NHWC, as :class:`recon.unrolled.UnrolledHQS`
+runs inference on the CPU: no conversion; the weights as loaded); ``torch.compile`` (inductor,
 weights frozen); ONNX Runtime; OpenVINO (fp32). The three runtimes compute Res(L) and torch adds
 it. Each call is timed in CPU time of the whole process (user + sys, so page faults and spinning
 threads count), the engines in turn within each of ``--repeats`` rounds, and the medians printed:
@@ -142,7 +144,9 @@ def main() -> None:
         def update(r):          # L + δ·Res(L) in one pass, in NCHW whatever Res(L)'s layout
             return torch.addcmul(x, r, delta, out=torch.empty_like(x))
 
-        fns = {"eager": lambda: prox(x), "channels-last": lambda: update(cl_res(x))}
+        x_cl = x.contiguous(memory_format=torch.channels_last)
+        fns = {"eager": lambda: prox(x), "channels-last": lambda: update(cl_res(x)),
+               "channels-last through the iteration": lambda: prox(x_cl)}
         builders = {"compile": build_compile, "onnxruntime": build_onnxruntime, "openvino": build_openvino}
         for name, build in builders.items():
             if name in a.skip:

@@ -10,6 +10,9 @@ Behind a colour filter array where each pixel sees one colour (Bayer, periodic k
 thirds of ψ are structural zeros. Inference (no autograd) then runs the data step on a
 colour-compact copy: ψ at each pixel's own colour ``[B, N, U·V, P]`` and that colour's index;
 it reads a third of the memory and updates V in place. Training keeps the dense path.
+A light field in channels-last layout (``V [B, C, H, W]`` stored as ``[B, H, W, C]``, the layout in
+which the prior's convolutions run fastest on the CPU) is solved in that layout, on a pixel-major
+copy of ψ (:meth:`SensingOperator.pixel_major`), so that it never needs converting between them.
 """
 from __future__ import annotations
 
@@ -69,6 +72,12 @@ def solve_small(G: torch.Tensor, mu: Mu, r: torch.Tensor) -> torch.Tensor:
     return y.permute(0, 3, 1, 2)
 
 
+def is_pixel_major(x: torch.Tensor) -> bool:
+    """True for a light field ``[B, C, H, W]`` in channels-last layout (and not also NCHW-contiguous):
+    the data steps then run on it in that layout."""
+    return x.dim() == 4 and not x.is_contiguous() and x.is_contiguous(memory_format=torch.channels_last)
+
+
 def _pairwise_dots(q: torch.Tensor, block: int) -> torch.Tensor:
     """``G[b, n, m, x] = Σ_c q[b, n, c, x] q[b, m, c, x]`` for ``q [B, N, C, P]`` → ``[B, N, N, P]``.
 
@@ -99,6 +108,7 @@ class SensingOperator:
         self._gram: torch.Tensor | None = None
         # False: not tried yet; None: not available (or disabled)
         self._compact: tuple[torch.Tensor, torch.Tensor] | None | bool = False if compact else None
+        self._pixel_major: tuple[torch.Tensor, torch.Tensor | None] | None = None
 
     block = 4096  # pixels per block in data_step (ψ block of N·C·4096 floats stays in cache)
 
@@ -163,6 +173,10 @@ class SensingOperator:
         """
         grad = torch.is_grad_enabled() and (any(t.requires_grad for t in (self.psi, V, I))
                                             or isinstance(mu, torch.Tensor) and mu.requires_grad)
+        if not grad and is_pixel_major(V):
+            return self._data_step_pixel_major(V if overwrite else V.clone(), I, mu)
+        if not V.is_contiguous():
+            V, overwrite = V.contiguous(), True    # the blocks below are views of V's memory
         if not grad and self.colour_compact() is not None:
             return self._data_step_compact(V if overwrite else V.clone(), I, mu)
         B, N, C, H, W = self.psi.shape
@@ -218,6 +232,58 @@ class SensingOperator:
             for n in range(N):
                 vb.addcmul_(pb[:, n], y[:, n, None])
             v[..., s:e].scatter_(2, index, vb[:, :, None])
+        return V
+
+    def pixel_major(self) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """ψ with the pixel as its outer axis, for light fields in channels-last layout.
+
+        ``(psi_c [B, P, N, U·V], colour [B, P, 1, 1] int64)`` from the colour-compact ψ, or
+        ``(psi [B, P, N, C], None)`` when there is none (mono sensor). Computed once.
+        """
+        if self._pixel_major is None:
+            compact = self.colour_compact()
+            if compact is not None:
+                psi_c, colour = compact
+                self._pixel_major = (psi_c.permute(0, 3, 1, 2).contiguous(),
+                                     colour.reshape(colour.shape[0], -1, 1, 1))
+            else:
+                B, N, C, H, W = self.psi.shape
+                self._pixel_major = (self.psi.reshape(B, N, C, H * W).permute(0, 3, 1, 2).contiguous(), None)
+        return self._pixel_major
+
+    def _data_step_pixel_major(self, V: torch.Tensor, I: torch.Tensor, mu: Mu) -> torch.Tensor:
+        """The data step in place on a channels-last ``V [B, C, H, W]`` (no autograd).
+
+        The same algebra as :meth:`_data_step_compact` (or the dense step on a mono sensor), over
+        pixel blocks of V's memory ``[B, P, C]``: the light field stays in the layout in which the
+        prior's convolutions read and write it (:mod:`recon.engine`).
+        """
+        psi_p, colour = self.pixel_major()
+        B, P, N, K = psi_p.shape
+        v = V.permute(0, 2, 3, 1).reshape(B, P, -1)        # a view: V is channels-last contiguous
+        i = I.reshape(B, N, P) if I.is_contiguous() else I.contiguous().reshape(B, N, P)
+        g = self.gram().reshape(B, N, N, P)
+        step = self.block
+        tmp = torch.empty(B, min(step, P), K, dtype=V.dtype, device=V.device)
+        r = torch.empty(B, N, min(step, P), dtype=V.dtype, device=V.device)
+        for s in range(0, P, step):
+            e = min(P, s + step)
+            pb = psi_p[:, s:e]                               # [B, p, N, K]
+            if colour is not None:
+                vv = v[:, s:e].view(B, e - s, K, 3)
+                index = colour[:, s:e].expand(B, e - s, K, 1)
+                vb = torch.gather(vv, 3, index)[..., 0]     # [B, p, K]: V at each pixel's colour
+            else:
+                vb = v[:, s:e]
+            t, rb = tmp[:, :e - s], r[..., :e - s]
+            for n in range(N):
+                torch.sum(torch.mul(pb[:, :, n], vb, out=t), -1, out=rb[:, n])
+            torch.sub(i[..., s:e], rb, out=rb)
+            y = solve_small(g[..., s:e, None], mu, rb[..., None])[..., 0]   # [B, N, p]
+            for n in range(N):
+                vb.addcmul_(pb[:, :, n], y[:, n, :, None])
+            if colour is not None:
+                vv.scatter_(3, index, vb[..., None])
         return V
 
     def project_onto_shots(self, L: torch.Tensor, I: torch.Tensor, steps: int, mu: float = 1e-4) -> torch.Tensor:

@@ -25,8 +25,7 @@ def iterates(model, op: SensingOperator, I: torch.Tensor, k_max: int | None = No
     ``model``: an :class:`~recon.unrolled.UnrolledHQS`; ``op``: the sensing operator of ψ
     ``[B, N, C, H, W]``; ``I [B, N, H, W]`` the shots. Gradients flow when enabled.
     """
-    B, N, C, H, W = op.psi.shape
-    V = torch.zeros(B, C, H, W, dtype=I.dtype, device=I.device)
+    V = model.initial(op, I)     # in the layout the model iterates in (UnrolledHQS.memory_format)
     L = V
     mus = model.mus()
     K = len(model.prox) if k_max is None else k_max
@@ -84,4 +83,4 @@ class AdaptiveMethod:
                     break
                 V_prev = V
             self.used.append(k)
-            return self.model.finish(op, V, shots)
+            return self.model.finish(op, V, shots).contiguous()

@@ -8,10 +8,13 @@ model spent 0.53 s of its 1.28 s CPU time in the kernel (161 000 minor faults), 
 the FMA peak instead of 61 % (docs/benchmarks.md, ``benchmarks/engines.py``).
 
 The engines measured against torch eager on the prior (docs/benchmarks.md): channels-last
-layout, ``torch.compile``, ONNX Runtime and OpenVINO. None is meaningfully faster once the
-light field goes in and comes out in the NCHW layout the data steps use, and the three runtimes
-cost seconds per proximal operator to compile or convert, more than one light field gains, so
-the product keeps eager.
+layout, ``torch.compile``, ONNX Runtime and OpenVINO. The product runs eager PyTorch with the
+light field in channels-last layout through all the iterations on the CPU
+(:meth:`recon.unrolled.UnrolledHQS.memory_format`): oneDNN's convolutions then read and write NHWC
+maps without reordering them, and the closed-form data step, per pixel, works on the same memory,
+so nothing is converted between the priors. Converting the light field in and out around each
+prior instead costs more than the convolutions gain; the three runtimes cost seconds per proximal
+operator to compile or convert, more than one light field gains.
 """
 from __future__ import annotations
 

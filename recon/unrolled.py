@@ -85,6 +85,9 @@ class UnrolledHQS(nn.Module):
         # stop after this many iterations (an "anytime" output V_k, k < K); None: all K. A setting
         # of inference, not of the model: it is not saved with the weights
         self.stop_after: int | None = None
+        # run inference on the CPU with the light field in channels-last layout through all K
+        # iterations (see memory_format); an inference setting, not saved with the weights
+        self.channels_last: bool = True
 
     def mus(self) -> torch.Tensor:
         return self.mu.clamp(MU_MIN, MU_MAX)
@@ -112,6 +115,29 @@ class UnrolledHQS(nn.Module):
             r += 1      # a flipped member may leave out a tile's last pixel (recon.symmetry)
         return r + r % 2
 
+    def memory_format(self, I: torch.Tensor) -> torch.memory_format:
+        """The layout of the light field inside the iterations on the shots ``I``.
+
+        ``torch.channels_last`` for inference (no autograd) on the CPU with the closed-form data
+        step and a conv2d or multiscale prior, unless :attr:`channels_last` is off: the prior's
+        convolutions then read and write NHWC maps directly (oneDNN's own layout, no reorder of
+        the 75-channel input and output per convolution), and the data step, per pixel, runs on
+        the same memory (:meth:`optics.sensing.SensingOperator.data_step`). The light field is
+        laid out once per reconstruction and given back in NCHW by :meth:`forward`. Otherwise
+        (training, CUDA, the gradient step, separable4d) ``torch.contiguous_format``.
+        """
+        c = self.config
+        if (self.channels_last and I.device.type == "cpu" and not torch.is_grad_enabled()
+                and c.data_step == "closed-form" and c.prior in ("conv2d", "multiscale")):
+            return torch.channels_last
+        return torch.contiguous_format
+
+    def initial(self, op: SensingOperator, I: torch.Tensor) -> torch.Tensor:
+        """``V_0 = 0 [B, C, H, W]`` in the layout of :meth:`memory_format`."""
+        B, N, C, H, W = op.psi.shape
+        return torch.zeros(B, C, H, W, dtype=I.dtype, device=I.device).contiguous(
+            memory_format=self.memory_format(I))
+
     def forward(self, I: torch.Tensor, psi: torch.Tensor, clip: bool = True) -> torch.Tensor:
         c = self.config
         op = SensingOperator(psi)   # one operator: its Gram / compact form serve the projection too
@@ -120,7 +146,7 @@ class UnrolledHQS(nn.Module):
                               I, psi, c.views, c.self_ensemble, c.colours)
         else:
             V = self.iterate(op, I)
-        return self.finish(op, V, I, clip=clip)
+        return self.finish(op, V, I, clip=clip).contiguous()
 
     def finish(self, op: SensingOperator, V: torch.Tensor, I: torch.Tensor, steps: int | None = None,
                clip: bool = True) -> torch.Tensor:
@@ -134,9 +160,9 @@ class UnrolledHQS(nn.Module):
 
     def iterate(self, op: SensingOperator, I: torch.Tensor) -> torch.Tensor:
         """The K unrolled iterations on the shots ``I`` of ``op``: ``V_K [B, C, H, W]``, not clipped
-        (``V_k`` after k = ``stop_after`` iterations when that is set)."""
-        B, N, C, H, W = op.psi.shape
-        V = torch.zeros(B, C, H, W, dtype=I.dtype, device=I.device)
+        (``V_k`` after k = ``stop_after`` iterations when that is set), in the layout of
+        :meth:`memory_format`."""
+        V = self.initial(op, I)
         L = V
         mus = self.mus()
         K = len(self.prox) if self.stop_after is None else self.stop_after

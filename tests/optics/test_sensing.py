@@ -3,7 +3,7 @@ import torch
 
 from optics import cfa, modulation
 from optics.layout import channels_to_lf, lf_to_channels, psi_to_channels
-from optics.sensing import SensingOperator, solve_small
+from optics.sensing import SensingOperator, is_pixel_major, solve_small
 
 
 def _op(N, shape=(6, 7), dtype=torch.float64, seed=0):
@@ -187,3 +187,38 @@ def test_projection_onto_the_shots_approaches_every_consistent_light_field(N):
     # POCS: never farther from a light field in both sets, and the shots explained far better
     assert all(b <= a * (1 + 1e-9) for a, b in zip(dist, dist[1:])), dist
     assert dist[-1] < dist[0] and res[-1] < 0.1 * res[0], res
+
+
+@pytest.mark.parametrize("N", [1, 2, 3])
+@pytest.mark.parametrize("sensor", ["bayer", "mono"])
+def test_channels_last_data_step_equals_the_nchw_one_in_place(N, sensor):
+    """A light field in channels-last layout is solved on its own memory (pixel-major ψ)."""
+    g = torch.Generator().manual_seed(N)
+    shape = (9, 11)
+    c = cfa.bayer(shape) if sensor == "bayer" else cfa.mono(shape)
+    psi = psi_to_channels(modulation.independent(N, (5, 5), c, g).double())[None]
+    V = torch.rand(1, 75, *shape, generator=g, dtype=torch.float64)
+    I = torch.rand(1, N, *shape, generator=g, dtype=torch.float64)
+    op = SensingOperator(psi)
+    op.block = 17                                             # several pixel blocks, a ragged last one
+    assert (op.colour_compact() is None) == (sensor == "mono")
+    Vc = V.contiguous(memory_format=torch.channels_last)
+    assert is_pixel_major(Vc) and not is_pixel_major(V)
+    with torch.no_grad():
+        ref = op.data_step(V, I, 0.3)
+        out = op.data_step(Vc, I, 0.3)
+        assert torch.equal(Vc, V)                             # V untouched without overwrite
+        assert is_pixel_major(out) and torch.allclose(out, ref, rtol=1e-12, atol=1e-13)
+        inplace = op.data_step(Vc, I, 0.3, overwrite=True)
+        assert inplace.data_ptr() == Vc.data_ptr() and torch.allclose(Vc, ref, rtol=1e-12, atol=1e-13)
+
+
+def test_a_strided_light_field_is_solved_not_left_unchanged():
+    """The NCHW blocks are views of V: a V in another layout is laid out first, not lost."""
+    op, g = _op(2)
+    V = torch.rand(1, 7, 6, 75, generator=g, dtype=torch.float64).permute(0, 3, 2, 1)   # [1, 75, 6, 7]
+    I = torch.rand(1, 2, 6, 7, generator=g, dtype=torch.float64)
+    assert not V.is_contiguous() and not is_pixel_major(V)
+    with torch.no_grad():
+        ref = op.data_step(V.contiguous(), I, 0.5)
+        assert torch.allclose(op.data_step(V, I, 0.5, overwrite=True), ref, rtol=1e-13, atol=0)

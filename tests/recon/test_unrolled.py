@@ -221,3 +221,66 @@ def test_stop_after_gives_the_intermediate_iterate():
     m.stop_after = 4
     with pytest.raises(ValueError, match="stop_after"):
         m(shots, psi)
+
+
+@pytest.mark.parametrize("name", ["cf-hqs-n1", "cf-hqs-n3-noiseless"])
+def test_cpu_inference_runs_the_iterations_in_channels_last_and_matches_nchw(name):
+    """A shipped model on the shipped Begonia crop: every prior reads a channels-last light field,
+    and the reconstruction equals the NCHW one to 1e-4 (the noiseless model: self-ensemble and
+    consistency steps too)."""
+    from recon import bench
+    from recon.methods import LearnedMethod
+    from recon.models import load_model, model_card
+    from recon.pipeline import Inputs, run
+
+    _, lf = bench.load_scene("sample", (40, 48))
+    shots, psi = bench.simulate_shots(lf, max(model_card(name)["n_shots"]))
+    net = load_model(name)
+    layouts: list[str] = []
+
+    def record(module, args):
+        x = args[0]
+        layouts.append("channels-last" if x.is_contiguous(memory_format=torch.channels_last)
+                       else "nchw" if x.is_contiguous() else "other")
+
+    hooks = [p.residual.register_forward_pre_hook(record) for p in net.prox]
+    out = {}
+    try:
+        for on in (False, True):
+            net.channels_last = on
+            layouts.clear()
+            out[on] = run(LearnedMethod(net, name), Inputs(shots=shots, psi=psi))
+            calls = net.config.iterations * net.config.self_ensemble
+            assert layouts == [("channels-last" if on else "nchw")] * calls
+    finally:
+        for h in hooks:
+            h.remove()
+    assert net.channels_last and "channels_last" not in net.state_dict()
+    assert abs(out[True] - out[False]).max() <= 1e-4
+    with torch.no_grad():
+        V = net(torch.from_numpy(shots)[None, :, :8, :8],
+                psi_to_channels(torch.from_numpy(psi)[..., :8, :8, :])[None])
+    assert V.is_contiguous()                                  # handed back in NCHW
+
+
+def test_training_autograd_and_other_devices_iterate_in_nchw():
+    from optics.sensing import SensingOperator
+    from recon.adaptive import iterates
+
+    I, psi, _ = _batch(N=2, B=1, size=10)
+    torch.manual_seed(0)
+    m = UnrolledHQS(ModelConfig(iterations=3, features=8))
+    op = SensingOperator(psi)
+    train = list(iterates(m, op, I))                          # autograd: the anytime loss's iterates
+    assert all(V.requires_grad and V.is_contiguous() for V in train)
+    with torch.no_grad():
+        fast = list(iterates(m, op, I))
+        assert all(V.is_contiguous(memory_format=torch.channels_last) and not V.is_contiguous() for V in fast)
+        for a, b in zip(fast, train):
+            assert torch.allclose(a, b.detach(), atol=1e-5, rtol=0)
+        assert m.memory_format(I.to("meta")) == torch.contiguous_format          # CUDA and others: as before
+        m.channels_last = False
+        assert m.initial(op, I).is_contiguous()
+        for cfg in (ModelConfig(iterations=2, features=8, data_step="gradient"),
+                    ModelConfig(iterations=2, features=8, prior="separable4d")):
+            assert UnrolledHQS(cfg).memory_format(I) == torch.contiguous_format
