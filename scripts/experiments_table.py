@@ -98,6 +98,11 @@ FINDINGS = {
                    "−0.13; on the 48×64 Begonia crop V_4 28.08 dB (+3.3 over cf-hqs-n3's) and V_7 32.90 (+0.19) but "
                    "V_1..V_3 still 5–8 dB, robustness −0.2…−0.3 dB on independent and pinhole ψ, +0.1 on "
                    "interpolated: not shipped",
+    "standard-n1": "cf-hqs-n3 warm-started at N = 1 with the robust mix and an anytime loss (lr 2e-4): 25.62 dB "
+                   "single pass against 25.23 for the first cf-hqs-n1; ×2 on the 128² crop +1.4 dB on independent, "
+                   "+0.9 on pinhole, equal on interpolated ψ; V_4..V_7 on the front",
+    "draft-n2": "draft-n3 warm-started at N = 2, anytime, distilled half from cf-hqs-n2 (lr 3e-4, 750 steps): 19.98 dB "
+                "at step 500, 0.85 s CPU per 376×541 light field; draft-n1 run at N = 2 gives 20.28",
     "draft-n1": "draft rung for N = 1 (K = 2, F = 24, 3 layers), from scratch, anytime loss, distilled half from "
                 "cf-hqs-n1: 21.69 dB at step 2500, 1.12 s CPU per 376×541 light field at one thread",
 }

@@ -37,13 +37,16 @@ from pathlib import Path
 
 import torch
 
+from recon.bench import ladder_models
 from recon.metrics import psnr
 from recon.models import WEIGHTS_DIR, load_model
 from recon.train import Validator, read_lineage
 from recon.unrolled import ModelConfig
 
 SHIPS = [  # shipped name, run, N it is validated at, weights file of the run ("model": latest, or "best")
-    ("cf-hqs-n1", "cf-hqs-n1", 1, "model"),
+    # the robust N = 3 default warm-started at N = 1 with an anytime loss (configs/standard-n1.toml):
+    # +1.2 dB over the noiseless-trained first cf-hqs-n1 on independent and pinhole ψ, equal on interpolated
+    ("cf-hqs-n1", "standard-n1", 1, "best"),
     # the defaults for N = 2, 3 must hold up on the camera's ψ with noise: re-ship them from the
     # robust run only once benchmarks/robustness.py shows it at least as good as the shipped ones there
     ("cf-hqs-n2", "cf-hqs-n23-robust2-anneal", 2, "model"),
@@ -64,9 +67,12 @@ SHIPS = [  # shipped name, run, N it is validated at, weights file of the run ("
     ("draft-n3", "draft-n3", 3, "best"),
     # the draft rung for N = 1: the same recipe, distilled from cf-hqs-n1
     ("draft-n1", "draft-n1", 1, "best"),
+    # the draft rung for N = 2: draft-n3 warm-started at N = 2, distilled from cf-hqs-n2
+    ("draft-n2", "draft-n2", 2, "best"),
 ]
-# the rung of the model ladder a shipped model stands for, where it was made for one (docs/training.md)
-RUNGS = {"draft-n3": "draft", "draft-n1": "draft"}
+# the rung of the model ladder each shipped model stands for (recon.bench.ladder_models, docs/training.md):
+# its card gets its time per 376×541 light field
+RUNGS = {model: rung for n in (1, 2, 3) for rung, model in ladder_models(n).items()}
 # models trained with learned optics (docs/learned-optics.md): shipped name, run, N it is validated at,
 # the noise gain g of its exact Eq. 36 validation, weights file of the run; shipped with their optics files
 LEARNED = [
@@ -75,14 +81,14 @@ LEARNED = [
 # inference settings a model ships with (ModelConfig fields without parameters):
 # * self_ensemble 2: the output is averaged with that of the transposed problem (recon.symmetry),
 #   at twice the time: +0.15 dB on Begonia at N = 3, +0.1 dB on interpolated ψ with noise.
-#   cf-hqs-n1 and ss-hqs-n1 gain too little for the time (−0.03 / +0.01 dB on Begonia).
+#   (ss-hqs-n1 gains too little for the time: +0.01 dB on Begonia; cf-hqs-n1 +0.1–0.2 dB on the 128² crop).
 # * self_ensemble 8 for the noiseless models: all flips and transposes, with only identity and
 #   transpose within recon.symmetry.BORDER_BAND px of the border (where flipped members are worse):
 #   +0.04 dB over 2 members on Begonia at N = 3 (benchmarks/border_band.py), +0.1 on bikes_4; 8× the time
 # * consistency_steps 5, for noiseless shots only: projections onto the shots and [0, 1]
 #   (+0.03 dB on Begonia and on training light fields at N = 2, 3; +0.012 at N = 1,
 #   docs/results/border_band.txt)
-INFERENCE = {name: {"self_ensemble": 2} for name in ("cf-hqs-n2", "cf-hqs-n3")}
+INFERENCE = {name: {"self_ensemble": 2} for name in ("cf-hqs-n1", "cf-hqs-n2", "cf-hqs-n3")}
 INFERENCE.update({f"cf-hqs-n{n}-noiseless": {"self_ensemble": 8, "consistency_steps": 5} for n in (1, 2, 3)})
 INFERENCE_KEYS = ("self_ensemble", "consistency_steps")
 
@@ -702,7 +708,9 @@ def main():
                             f"self-ensemble): loss (1 − d)·L1(out, truth) + d·L1(out, teacher's), d = {t['distill']:g} "
                             "(`optim.teacher`, `optim.distill`) |\n")
         if card.get("anytime_loss"):
-            ladder_rows += ("| anytime loss | the loss on every iterate, equally weighted (`optim.anytime`): each "
+            w = card["anytime_loss"].get("weights", "equal") if isinstance(card["anytime_loss"], dict) else "equal"
+            weighting = "equally weighted" if w == "equal" else "weighted " + ", ".join(f"{x:g}" for x in w)
+            ladder_rows += (f"| anytime loss | the loss on every iterate, {weighting} (`optim.anytime`): each "
                             "V_k, k < K, is an output to use (`lfcam bench`'s anytime points) |\n")
         curve = "\n".join(f"| {r['step']} | {float(r['hours']):.2f} | {float(r['val_psnr']):.2f} |" for r in vals)
         (Path("docs/models") / f"{name}.md").write_text(f"""# Model card: {name}

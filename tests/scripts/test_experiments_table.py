@@ -35,5 +35,5 @@ def test_a_fork_reports_its_parent_and_its_own_best(tmp_path):
 
 def test_every_shipped_run_has_a_finding():
     shipped = ships()
-    assert len(shipped) == 9 and all(run in FINDINGS for run in shipped)
+    assert len(shipped) == 10 and all(run in FINDINGS for run in shipped)
     assert shipped["draft-n3"] == "draft-n3"

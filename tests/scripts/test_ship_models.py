@@ -286,3 +286,14 @@ def test_a_run_warm_started_from_a_model_file_names_it_by_its_shipped_name(tmp_p
     _run(tmp_path, "other", str(tmp_path / "elsewhere" / "init.safetensors"), 40, 0.1, restart=True)
     assert lineage("other", tmp_path).startswith("init.safetensors to step 40 (0.10 h), then other;")
     assert recipe("other", {}, tmp_path)["parent"] == "init.safetensors"
+
+
+def test_every_model_of_the_ladder_is_a_rung_whose_card_gets_its_time():
+    from recon.bench import LADDER, ladder_models
+    from ship_models import RUNGS, SHIPS
+
+    shipped = {name for name, *_ in SHIPS}
+    for n in (1, 2, 3):
+        for rung in LADDER:
+            model = ladder_models(n)[rung]
+            assert RUNGS[model] == rung and model in shipped
