@@ -167,7 +167,9 @@ def test_pareto_front_is_exactly_the_non_dominated_set(seed):
     n = int(rng.integers(1, 30))
     # coarse grids make ties in time and in PSNR common
     res = [_res(f"c{i}", "cf-hqs", float(rng.integers(0, 8)), float(rng.integers(1, 6)), model="m") for i in range(n)]
-    res += [_res("any", "cf-hqs", 99.0, 0.1, iterations=3, model="cf-hqs-n1")]   # anytime, not eligible
+    # an iterate of a model trained without a loss on its iterates: not eligible
+    assert not bench.anytime_valid("cf-hqs-n3-noiseless")
+    res += [_res("any", "cf-hqs", 99.0, 0.1, iterations=3, model="cf-hqs-n3-noiseless")]
     front = bench.pareto_front(res)
     ids = {id(r) for r in front}
     assert all(r.config.iterations is None for r in front)
@@ -270,9 +272,9 @@ def test_the_ladder_is_each_rung_models_row_at_its_shipped_settings():
     for (scene, N), g in bench.groups(_shipped_front()).items():
         rungs = bench.ladder(g)
         names = bench.ladder_models(N)
-        # every rung whose model is shipped is on it, in ladder order (N = 2 has no draft rung)
-        assert [rung for rung, _ in rungs] == [k for k in bench.LADDER if (WEIGHTS_DIR / f"{names[k]}.json").is_file()]
-        assert {rung for rung, _ in rungs} >= {"standard", "best"} and ("draft" in dict(rungs)) == (N != 2)
+        # every rung's model is shipped (draft-n1, draft-n2, draft-n3 included) and on it, in ladder order
+        assert all((WEIGHTS_DIR / f"{names[k]}.json").is_file() for k in bench.LADDER)
+        assert [rung for rung, _ in rungs] == list(bench.LADDER)
         for rung, r in rungs:
             cfg = json.loads((WEIGHTS_DIR / f"{names[rung]}.json").read_text())["config"]
             same = [x for x in g if x.config.model == names[rung] and x.config.iterations is None and not x.config.adaptive
