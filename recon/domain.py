@@ -76,7 +76,8 @@ HQS_TV = "hqs-tv"
 # more on one scene than it saves on the other. N = 3, cf-hqs-n3 − hqs-tv in dB, Begonia / dead
 # leaves: g = 0.25 −0.6 / +3.9, 0.2 −2.0 / +3.2, 0.15 −3.4 / +2.6, 0.1 −5.5 / +1.0, so the limit lies
 # between 0.2 and 0.15. N = 2, cf-hqs-n2: g = 0.2 −0.3 / +3.6, 0.15 −1.6 / +3.1, 0.1 −3.9 / +1.8.
-# N = 1, cf-hqs-n1: g = 0.1 −0.7 / +2.6, 0.07 −2.0 / +2.1, 0.05 −3.4 / +1.3.
+# N = 1, cf-hqs-n1: g = 0.1 +0.0 / +3.1, 0.07 −1.3 / +2.5, 0.05 −2.8 / +1.6 (the net of the two
+# scenes changes sign at g ≈ 0.06).
 NOISE_LIMIT_GAIN = {"cf-hqs-n1": 0.06, "cf-hqs-n2": 0.12, "cf-hqs-n3": 0.17}
 # Other models (adapted or camera-trained ones): their card's lowest training gain
 # times this factor, cf-hqs-n3's (trained with "none" and "low", g = 1, it holds to g ≈ 0.17).
