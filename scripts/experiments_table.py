@@ -21,6 +21,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 FINDINGS = {
+    "learned-n3-g033": "in progress; learned 4x4 CFA and mask distribution at g = 0.33, N = 3: validation 24.08 -> "
+                       "24.63 dB by step 750, then 24.23-24.57 (lr x 0.1 from 1750 no help); Table 4 at step 750: "
+                       "-0.36 dB against fixed optics (target +1)",
     "cam-n1": "camera family (interpolated/pinhole masks, vignetting, PRNU, gains, Eq. 37 noise) at N = 1 from "
               "cf-hqs-n1: 25.29 -> 25.32 dB in 1000 steps on Begonia through interpolated ψ at low noise; no better "
               "default, ended",
