@@ -57,15 +57,16 @@ def _level(sweep: str, text: str):
 
 
 def below_cases(n_shots: int, scenes: dict) -> list[tuple]:
-    """(scene, sweep, level) where a cf-hqs model that the automatic choice can take (cf-hqs-nN,
-    cf-hqs-nN-noiseless; not a draft rung) fell below hqs-tv in the shipped sweep."""
+    """(scene, sweep, level) where a cf-hqs model that the automatic choice can take (any but the
+    draft rung of the model ladder, recon.bench.ladder_models) fell below hqs-tv in the shipped sweep."""
     path = ROOT / f"docs/results/stability/n{n_shots}/stability.csv"
     if not path.is_file():
         return []
     rows = stability.read_csv(path)
+    draft = bench.ladder_models(n_shots)["draft"]
     out = []
     for r in rows:
-        if (r["method"] == "cf-hqs" and r["model"].startswith("cf-hqs-") and r["below_hqs_tv"] == "1"
+        if (r["method"] == "cf-hqs" and r["model"] != draft and r["below_hqs_tv"] == "1"
                 and r["scene"] in scenes):
             key = (r["scene"], r["sweep"], _level(r["sweep"], r["level"]))
             if key not in out:
